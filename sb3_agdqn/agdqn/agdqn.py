@@ -1,0 +1,487 @@
+"""AGDQN: a recurrent (sequence-replay) DQN for Stable-Baselines3 that trains AG-DQN, DARQN, DRQN and Double DQN."""
+
+import io
+import math
+import pathlib
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import DQN
+from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import load_from_pkl
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import LinearSchedule, get_parameters_by_name
+from torch.nn import functional as F
+
+from sb3_agdqn.agdqn.policies import POLICY_ALIASES
+from sb3_agdqn.common.distributional import categorical_loss, categorical_projection
+from sb3_agdqn.common.policies import RecurrentQNetwork, RecurrentQPolicy
+from sb3_agdqn.common.sequence_buffer import PrioritizedSequenceReplayBuffer, SequenceReplayBuffer
+from sb3_agdqn.common.type_aliases import RecurrentState, SequenceSamples
+
+SelfAGDQN = TypeVar("SelfAGDQN", bound="AGDQN")
+
+START_STATES = ("zero", "stored")
+EXPLORATION_DECAYS = ("linear", "exponential")
+
+
+class _AddWithStates:
+    """Lets SB3's ``_store_transition`` (which calls ``add`` positionally) pass the recurrent states along."""
+
+    def __init__(self, buffer: SequenceReplayBuffer, states: tuple[np.ndarray, ...]) -> None:
+        self.buffer, self.states = buffer, states
+
+    def add(self, *args: Any) -> None:
+        self.buffer.add(*args, states=self.states)
+
+
+class AGDQN(DQN):
+    """
+    Recurrent DQN trained from replayed sequences (DRQN / R2D2 style), for the AG-DQN policy of
+    "Agile DQN: adaptive deep recurrent attention reinforcement learning for autonomous UAV obstacle
+    avoidance" and its baselines. Feed-forward policies ("CnnPolicy", "MlpPolicy") train as Double DQN
+    through the same loop, with sequences of length 1.
+
+    Arguments beyond :class:`stable_baselines3.DQN`:
+
+    :param sequence_length: trained steps per replayed sequence (default 8 for recurrent policies, 1 for
+        feed-forward ones)
+    :param burn_in: steps before the trained ones that only refresh the recurrent state, without gradient
+    :param start_state: state a replayed sequence starts from: ``"stored"`` (the state the policy had when
+        it acted, R2D2's stored state) or ``"zero"`` (the policy's initial state: zeros for the LSTMs and the
+        fixed initial glimpse layout; DRQN's bootstrapped random updates)
+    :param double_q: Double DQN targets (the online network picks the bootstrap action)
+    :param n_steps: n-step returns inside the sequences
+    :param prioritized_replay: prioritized sampling of sequences (``alpha``, ``beta``, ``beta_increment``,
+        ``eta``, ``min_priority`` through ``replay_buffer_kwargs``)
+    :param exploration_decay: ``"linear"`` (SB3's schedule over ``exploration_fraction`` of training) or
+        ``"exponential"`` (the paper's: eps = final + (initial - final) * exp(-rate * episodes))
+    :param exploration_decay_rate: the per-episode rate of the exponential decay (paper: 0.0005)
+
+    The other arguments are those of :class:`stable_baselines3.DQN` (``buffer_size`` counts steps; the
+    paper's Table 1 uses 32,768, gamma 0.999, batch 32 sequences, Adam with AMSGrad
+    ``policy_kwargs=dict(optimizer_kwargs=dict(amsgrad=True))``, learning rate 1e-4).
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = dict(POLICY_ALIASES)  # type: ignore[assignment]
+    policy: RecurrentQPolicy
+    q_net: RecurrentQNetwork  # type: ignore[assignment]
+    q_net_target: RecurrentQNetwork  # type: ignore[assignment]
+    replay_buffer: SequenceReplayBuffer  # type: ignore[assignment]
+
+    def __init__(
+        self,
+        policy: str | type[RecurrentQPolicy] = "AGDQNPolicy",
+        env: GymEnv | str | None = None,
+        learning_rate: float | Schedule = 1e-4,
+        buffer_size: int = 32_768,
+        learning_starts: int = 1_000,
+        batch_size: int = 32,
+        tau: float = 1.0,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 4,
+        gradient_steps: int = 1,
+        replay_buffer_class: type[SequenceReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        sequence_length: int | None = None,
+        burn_in: int = 0,
+        start_state: str = "stored",
+        double_q: bool = True,
+        n_steps: int = 1,
+        prioritized_replay: bool = False,
+        target_update_interval: int = 1_000,
+        exploration_fraction: float = 0.1,
+        exploration_initial_eps: float = 1.0,
+        exploration_final_eps: float = 0.05,
+        exploration_decay: str = "linear",
+        exploration_decay_rate: float = 5e-4,
+        max_grad_norm: float = 10,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        if optimize_memory_usage:
+            raise ValueError(
+                "`optimize_memory_usage` is not supported (must be False): the sequence replay buffer "
+                "already stores each frame once"
+            )
+        if sequence_length is not None and sequence_length < 1:
+            raise ValueError(
+                f"`sequence_length` must be >= 1 (or None for the policy's default), got {sequence_length}"
+            )
+        if burn_in < 0:
+            raise ValueError(f"`burn_in` must be >= 0, got {burn_in}")
+        if start_state not in START_STATES:
+            raise ValueError(f"`start_state` must be one of {START_STATES}, got {start_state!r}")
+        if n_steps < 1:
+            raise ValueError(f"`n_steps` must be >= 1, got {n_steps}")
+        if exploration_decay not in EXPLORATION_DECAYS:
+            raise ValueError(f"`exploration_decay` must be one of {EXPLORATION_DECAYS}, got {exploration_decay!r}")
+        if exploration_decay_rate < 0:
+            raise ValueError(f"`exploration_decay_rate` must be >= 0, got {exploration_decay_rate}")
+        if isinstance(policy, str) and policy not in self.policy_aliases:
+            raise ValueError(f"`policy` {policy!r} is unknown; choose one of {sorted(self.policy_aliases)}")
+        if env is not None:
+            env = maybe_make_env(env, verbose)
+            if not isinstance(env.action_space, spaces.Discrete):
+                raise ValueError(f"AGDQN needs a Discrete action space (`env`), got {env.action_space}")
+
+        super().__init__(
+            policy,  # type: ignore[arg-type]
+            env,  # type: ignore[arg-type]
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            replay_buffer_class=replay_buffer_class,  # type: ignore[arg-type]
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            target_update_interval=target_update_interval,
+            exploration_fraction=exploration_fraction,
+            exploration_initial_eps=exploration_initial_eps,
+            exploration_final_eps=exploration_final_eps,
+            max_grad_norm=max_grad_norm,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self.sequence_length = sequence_length
+        self.burn_in = burn_in
+        self.start_state = start_state
+        self.double_q = double_q
+        self.n_steps = n_steps
+        self.prioritized_replay = prioritized_replay
+        self.exploration_decay = exploration_decay
+        self.exploration_decay_rate = exploration_decay_rate
+        # Recurrent state of the collecting policy, one row per env, and the state it acted from.
+        self._collection_state: RecurrentState | None = None
+        self._state_before_action: tuple[np.ndarray, ...] = ()
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ set-up
+    def _setup_model(self) -> None:
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        self.policy = self.policy_class(  # type: ignore[assignment]
+            self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
+        ).to(self.device)
+        if self.sequence_length is None:
+            self.sequence_length = 8 if self.policy.is_recurrent else 1
+        if self.replay_buffer is None:
+            self.replay_buffer = self._make_replay_buffer()
+        self._convert_train_freq()
+        self._create_aliases()
+        self.batch_norm_stats = get_parameters_by_name(self.q_net, ["running_"])
+        self.batch_norm_stats_target = get_parameters_by_name(self.q_net_target, ["running_"])
+        self.exploration_schedule = LinearSchedule(
+            self.exploration_initial_eps, self.exploration_final_eps, self.exploration_fraction
+        )
+
+    def _make_replay_buffer(self) -> SequenceReplayBuffer:
+        buffer_class = self.replay_buffer_class
+        if buffer_class is None:
+            buffer_class = PrioritizedSequenceReplayBuffer if self.prioritized_replay else SequenceReplayBuffer
+        elif self.prioritized_replay and not issubclass(buffer_class, PrioritizedSequenceReplayBuffer):
+            raise ValueError("`prioritized_replay=True` needs a PrioritizedSequenceReplayBuffer `replay_buffer_class`")
+        stores_state = self.policy.is_recurrent and self.start_state == "stored"
+        return buffer_class(  # type: ignore[call-arg]
+            self.buffer_size,
+            self.observation_space,
+            self.action_space,
+            device=self.device,
+            n_envs=self.n_envs,
+            sequence_length=self.sequence_length,
+            burn_in=self.burn_in,
+            state_shapes=self.policy.state_shapes if stores_state else (),
+            **self.replay_buffer_kwargs,
+        )
+
+    @property
+    def _is_noisy(self) -> bool:
+        return bool(self.policy.head_kwargs["noisy"])
+
+    # ------------------------------------------------------------- collection
+    def _on_step(self) -> None:
+        super()._on_step()
+        if self._is_noisy:
+            self.exploration_rate = 0.0  # noisy nets explore through their weights
+        elif self.exploration_decay == "exponential":
+            span = self.exploration_initial_eps - self.exploration_final_eps
+            self.exploration_rate = self.exploration_final_eps + span * math.exp(
+                -self.exploration_decay_rate * self._episode_num
+            )
+        self.logger.record("rollout/exploration_rate", self.exploration_rate)
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        # Unlike SB3's, this always runs the network, so the recurrent state advances on random actions too,
+        # and it keeps the state (per env, reset at episode starts) that the replay buffer stores.
+        obs, _ = self.policy.obs_to_tensor(self._last_obs)  # type: ignore[arg-type]
+        if self._collection_state is None or (self._collection_state and self._collection_state[0].shape[0] != n_envs):
+            self._collection_state = self.policy.initial_state(n_envs)
+        episode_start = th.as_tensor(self._last_episode_starts, device=self.device)
+        with th.no_grad():
+            if self._is_noisy:
+                self.policy.q_net.train(True)
+                self.policy.q_net.q_head.reset_noise()
+            q_values, state_used, self._collection_state = self.policy.step(
+                obs,
+                self._collection_state,
+                episode_start,  # type: ignore[arg-type]
+            )
+        actions = q_values.argmax(dim=1).cpu().numpy()
+        epsilon = 1.0 if self.num_timesteps < learning_starts else self.exploration_rate
+        actions = self._explore(actions, epsilon)
+        self._state_before_action = (
+            tuple(s.cpu().numpy() for s in state_used) if self.replay_buffer.state_shapes else ()
+        )
+        return actions, actions
+
+    def _explore(self, actions: np.ndarray, epsilon: float) -> np.ndarray:
+        """Epsilon-greedy per env: each row is replaced by a uniform action with probability ``epsilon``."""
+        if epsilon <= 0:
+            return actions
+        random_rows = np.random.rand(len(actions)) < epsilon  # noqa: NPY002  (seeded by set_random_seed, as in SB3)
+        if random_rows.any():
+            actions = actions.copy()
+            actions[random_rows] = np.array([self.action_space.sample() for _ in range(int(random_rows.sum()))])
+        return actions
+
+    def _store_transition(
+        self,
+        replay_buffer: Any,
+        buffer_action: np.ndarray,
+        new_obs: Any,
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        super()._store_transition(
+            _AddWithStates(replay_buffer, self._state_before_action), buffer_action, new_obs, reward, dones, infos
+        )
+        # SB3's off-policy loop never updates this; the recurrent state resets from it.
+        self._last_episode_starts = dones
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """
+        Actions and the next recurrent state, as ``RecurrentPPO.predict``.
+
+        Epsilon-greedy when ``deterministic=False``; the random branch still advances the state.
+
+        :param observation: one observation or one per env
+        :param state: the state the previous call returned (``None`` at the start); for AG-DQN a tuple
+            ``(h1, c1, h2, c2, locations)`` with locations of shape ``(n_envs, K, 2)`` in [-1, 1]
+        :param episode_start: ``(n_envs,)`` flags, set where an episode starts (state reset)
+        :param deterministic: greedy actions only
+        :return: actions and the next state (``None`` for feed-forward policies)
+        """
+        actions, next_state = self.policy.predict(observation, state, episode_start, deterministic)
+        if not deterministic:
+            actions = np.asarray(actions)
+            actions = self._explore(actions.reshape(-1), self.exploration_rate).reshape(actions.shape)
+        return actions, next_state
+
+    # --------------------------------------------------------------- training
+    def train(self, gradient_steps: int, batch_size: int = 32) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        losses = []
+        if self.replay_buffer.n_valid_starts() == 0:
+            return  # no step has its next observation yet (possible with learning_starts=0)
+        for _ in range(gradient_steps):
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            if self._is_noisy:
+                self.policy.reset_noise()
+            loss, abs_td_errors, trained_mask = self._sequence_loss(data)
+            self.policy.optimizer.zero_grad()
+            loss.backward()
+            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            self.policy.optimizer.step()
+            if isinstance(self.replay_buffer, PrioritizedSequenceReplayBuffer):
+                self.replay_buffer.update_priorities(data.indices, abs_td_errors, trained_mask)
+            losses.append(loss.item())
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/loss", float(np.mean(losses)))
+        coverage = getattr(self.policy, "coverage", None)
+        if coverage is not None:
+            self.logger.record("train/glimpse_coverage", coverage)
+
+    def _start_state(self, data: SequenceSamples) -> RecurrentState:
+        batch = data.actions.shape[0]
+        if not self.policy.is_recurrent:
+            return ()
+        if self.start_state == "zero" or not data.start_states:
+            return self.q_net.initial_state(batch, self.device)
+        return tuple(s.float() for s in data.start_states)
+
+    def _sequence_loss(self, data: SequenceSamples) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """Masked loss over the trained (post burn-in) steps, per-step |TD errors| and the trained mask."""
+        burn_in = self.burn_in
+        start = self._start_state(data)
+        online_state, target_state = start, start
+        observations = data.observations
+        if burn_in > 0:
+            with th.no_grad():
+                _, online_state = self.q_net.unroll(observations[:, :burn_in], start)
+                _, target_state = self.q_net_target.unroll(observations[:, :burn_in], start)
+        observations = observations[:, burn_in:]  # (B, L + 1, ...): the trained steps and the next observation
+        actions = data.actions[:, burn_in:].long()
+        rewards = data.rewards[:, burn_in:].float()
+        terminated = data.terminated[:, burn_in:].float()
+        mask = data.mask[:, burn_in:].float()
+        steps = actions.shape[1]
+
+        online_out, _ = self.q_net.unroll(observations, online_state)
+        with th.no_grad():
+            target_out, _ = self.q_net_target.unroll(observations, target_state)
+            returns, bootstrap_index, bootstrap_discount = n_step_targets(
+                rewards, terminated, mask, self.gamma, self.n_steps
+            )
+            selector = online_out if self.double_q else target_out
+            next_actions = self.q_net.q_values(selector.detach()).argmax(dim=-1)  # (B, L + 1)
+            bootstrap_actions = next_actions.gather(1, bootstrap_index)  # (B, L)
+            target_at_bootstrap = _take_steps(target_out, bootstrap_index)  # (B, L, A[, atoms])
+            target_taken = _take_actions(target_at_bootstrap, bootstrap_actions)  # (B, L[, atoms])
+
+        taken = _take_actions(online_out[:, :steps], actions)
+        if self.q_net.q_head.n_atoms == 1:
+            target_q = returns + bootstrap_discount * target_taken
+            per_step = F.smooth_l1_loss(taken, target_q, reduction="none")
+            abs_td_errors = (taken - target_q).abs().detach()
+        else:
+            with th.no_grad():
+                target_dist = categorical_projection(
+                    target_taken.exp().flatten(0, 1),
+                    returns.flatten(),
+                    bootstrap_discount.flatten(),
+                    self.q_net_target.q_head.support,
+                ).view_as(target_taken)
+            per_step = categorical_loss(taken.flatten(0, 1), target_dist.flatten(0, 1)).view(-1, steps)
+            abs_td_errors = per_step.detach()
+        weights = data.weights.float().view(-1, 1)
+        loss = (per_step * mask * weights).sum() / mask.sum().clamp(min=1.0)
+        return loss, abs_td_errors, mask
+
+    # ----------------------------------------------------------- checkpoints
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_collection_state", "_state_before_action"]
+
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+        """
+        Load a replay buffer saved with :meth:`save_replay_buffer`.
+
+        :param path: the pickle file
+        :param truncate_last_traj: unused (HER only), kept for SB3's signature
+        """
+        buffer = load_from_pkl(path, self.verbose)
+        if not isinstance(buffer, SequenceReplayBuffer):
+            raise ValueError(f"`path` must hold a SequenceReplayBuffer, got {type(buffer).__name__}")
+        buffer.device = self.device
+        self.replay_buffer = buffer
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, Any]:
+        envs_reset = reset_num_timesteps or self._last_obs is None
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if envs_reset:
+            # SB3 just reset the envs: the stored episodes end here without a next observation.
+            self.replay_buffer.break_episodes()
+            self._collection_state = None
+        return result
+
+    def learn(
+        self: SelfAGDQN,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "AGDQN",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfAGDQN:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+
+def n_step_targets(
+    rewards: th.Tensor, terminated: th.Tensor, mask: th.Tensor, gamma: float, n_steps: int
+) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """
+    n-step returns inside sequences of ``L`` steps (all inputs ``(B, L)``).
+
+    From step t, rewards accumulate over at most ``n_steps`` steps, stopping after a termination and
+    before the first masked step (an episode's end or the sequence's). The bootstrap observation is the one
+    after the last accumulated step: index ``t + m`` of the ``L + 1`` observations, which after a truncation
+    holds the episode's final observation.
+
+    :return: discounted reward sums, bootstrap indices ``t + m`` (int64), and bootstrap discounts
+        ``gamma ** m`` (0 after a termination)
+    """
+    batch, steps = rewards.shape
+    device = rewards.device
+    time = th.arange(steps, device=device)
+    returns = th.zeros_like(rewards)
+    accumulated = th.zeros_like(rewards)
+    alive = th.ones_like(rewards)
+    ended = th.zeros_like(rewards)
+    for k in range(n_steps):
+        index = time + k
+        in_sequence = (index < steps).float()
+        index = index.clamp(max=steps - 1).expand(batch, -1)
+        step_mask = mask.gather(1, index) * in_sequence
+        active = alive * step_mask
+        returns = returns + active * (gamma**k) * rewards.gather(1, index)
+        accumulated = accumulated + active
+        terminal = active * terminated.gather(1, index)
+        ended = th.maximum(ended, terminal)
+        alive = active * (1.0 - terminal)
+    bootstrap_index = time.expand(batch, -1) + accumulated.long()
+    bootstrap_discount = th.pow(th.full_like(rewards, gamma), accumulated) * (1.0 - ended)
+    return returns, bootstrap_index, bootstrap_discount
+
+
+def _take_steps(outputs: th.Tensor, index: th.Tensor) -> th.Tensor:
+    """outputs (B, T, ...) gathered at time indices (B, L) -> (B, L, ...)."""
+    expanded = index.view(*index.shape, *([1] * (outputs.dim() - 2))).expand(-1, -1, *outputs.shape[2:])
+    return outputs.gather(1, expanded)
+
+
+def _take_actions(outputs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    """outputs (B, L, A[, atoms]) at actions (B, L) -> (B, L[, atoms])."""
+    expanded = actions.view(*actions.shape, 1, *([1] * (outputs.dim() - 3))).expand(-1, -1, 1, *outputs.shape[3:])
+    return outputs.gather(2, expanded).squeeze(2)

@@ -1,0 +1,178 @@
+"""
+The policies of :class:`sb3_agdqn.AGDQN`. They share :class:`RecurrentQPolicy` and differ only in their encoder:
+
+================  ================================================  ==========================
+alias             encoder                                           core
+================  ================================================  ==========================
+AGDQNPolicy       Glimpse Network + LSTM2 + Emission Network        LSTM1
+DARQNPolicy       NatureCNN feature map + soft attention             LSTM
+DRQNPolicy        NatureCNN                                          LSTM
+MlpDRQNPolicy     flatten                                            LSTM
+CnnPolicy         NatureCNN                                          none (Double DQN)
+MlpPolicy         flatten                                            none (Double DQN)
+================  ================================================  ==========================
+"""
+
+from collections.abc import Sequence
+from typing import Any
+
+from gymnasium import spaces
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, NatureCNN
+from stable_baselines3.common.type_aliases import Schedule
+
+from sb3_agdqn.common.policies import RecurrentEncoder, RecurrentQPolicy
+from sb3_agdqn.nets.encoders import DARQNEncoder, FrameEncoder
+from sb3_agdqn.nets.glimpse_network import GlimpseNetworkEncoder
+
+
+class DRQNPolicy(RecurrentQPolicy):
+    """
+    DRQN (Hausknecht & Stone 2015): a features extractor per frame, an LSTM, the Q head.
+
+    :param features_extractor_class: SB3 features extractor (NatureCNN for images)
+    :param features_extractor_kwargs: its keyword arguments
+    :param kwargs: see :class:`RecurrentQPolicy`
+    """
+
+    requires_image: bool | None = True
+    default_features_extractor: type[BaseFeaturesExtractor] = NatureCNN
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        features_extractor_class: type[BaseFeaturesExtractor] | None = None,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ) -> None:
+        self.features_extractor_class = features_extractor_class or self.default_features_extractor
+        self.features_extractor_kwargs = features_extractor_kwargs or {}
+        super().__init__(observation_space, action_space, lr_schedule, **kwargs)
+
+    def make_encoder(self) -> RecurrentEncoder:
+        return FrameEncoder(self.features_extractor_class(self.observation_space, **self.features_extractor_kwargs))
+
+    def _encoder_kwargs(self) -> dict[str, Any]:
+        return dict(
+            features_extractor_class=self.features_extractor_class,
+            features_extractor_kwargs=self.features_extractor_kwargs,
+        )
+
+
+class MlpDRQNPolicy(DRQNPolicy):
+    """DRQN for vector observations: the flattened observation goes straight into the LSTM."""
+
+    requires_image = False
+    default_features_extractor = FlattenExtractor
+
+    def __init__(self, *args: Any, net_arch: list[int] | None = None, **kwargs: Any) -> None:
+        super().__init__(*args, net_arch=[64] if net_arch is None else net_arch, **kwargs)
+
+
+class CnnPolicy(DRQNPolicy):
+    """Feed-forward Q policy on images (NatureCNN -> Q head): the Double DQN baseline of the paper."""
+
+    def __init__(self, *args: Any, lstm_hidden_size: int = 0, net_arch: list[int] | None = None, **kwargs: Any) -> None:
+        super().__init__(
+            *args, lstm_hidden_size=lstm_hidden_size, net_arch=[] if net_arch is None else net_arch, **kwargs
+        )
+
+
+class MlpPolicy(MlpDRQNPolicy):
+    """Feed-forward Q policy on vectors (SB3 DQN's MlpPolicy: two hidden layers of 64)."""
+
+    def __init__(self, *args: Any, lstm_hidden_size: int = 0, net_arch: list[int] | None = None, **kwargs: Any) -> None:
+        super().__init__(
+            *args, lstm_hidden_size=lstm_hidden_size, net_arch=[64, 64] if net_arch is None else net_arch, **kwargs
+        )
+
+
+class DARQNPolicy(RecurrentQPolicy):
+    """
+    DARQN (Sorokin et al. 2015) with soft attention over the whole image's CNN feature map.
+
+    :param attention_dim: hidden size of the soft attention
+    :param kwargs: see :class:`RecurrentQPolicy`
+    """
+
+    requires_image = True
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        attention_dim: int = 256,
+        **kwargs: Any,
+    ) -> None:
+        self.attention_dim = attention_dim
+        super().__init__(observation_space, action_space, lr_schedule, **kwargs)
+        if self.lstm_hidden_size < 1:
+            raise ValueError("`lstm_hidden_size` must be >= 1 for DARQNPolicy (its attention reads the LSTM state)")
+
+    def make_encoder(self) -> RecurrentEncoder:
+        return DARQNEncoder(self.observation_space, self.lstm_hidden_size, self.attention_dim)  # type: ignore[arg-type]
+
+    def _encoder_kwargs(self) -> dict[str, Any]:
+        return dict(attention_dim=self.attention_dim)
+
+
+class AGDQNPolicy(RecurrentQPolicy):
+    """
+    AG-DQN (the paper's Fig. 3): K learned glimpses of g x g pixels instead of the whole image.
+
+    :param n_glimpses: K, glimpses per step (Table 2: 4 to 96)
+    :param glimpse_size: g, glimpse side in pixels (Table 2: 16 or 32)
+    :param glimpse_kwargs: further arguments of :class:`GlimpseNetworkEncoder` (layer sizes and the ablation
+        switches ``use_attention``, ``use_gating``, ``use_emission``, ``use_second_lstm``)
+    :param kwargs: see :class:`RecurrentQPolicy`
+    """
+
+    requires_image = True
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        n_glimpses: int = 16,
+        glimpse_size: int = 32,
+        glimpse_kwargs: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ) -> None:
+        self.n_glimpses = n_glimpses
+        self.glimpse_size = glimpse_size
+        self.glimpse_kwargs = dict(glimpse_kwargs or {})
+        if kwargs.get("lstm_hidden_size", 1) < 1:
+            raise ValueError("`lstm_hidden_size` must be >= 1 for AGDQNPolicy (its attention reads LSTM1's state)")
+        super().__init__(observation_space, action_space, lr_schedule, **kwargs)
+
+    def make_encoder(self) -> RecurrentEncoder:
+        return GlimpseNetworkEncoder(
+            self.observation_space,  # type: ignore[arg-type]
+            self.lstm_hidden_size,
+            n_glimpses=self.n_glimpses,
+            glimpse_size=self.glimpse_size,
+            **self.glimpse_kwargs,
+        )
+
+    @property
+    def coverage(self) -> float:
+        """Fraction of the image's pixels the glimpses cover per step, K g^2 / (H W)."""
+        return self.q_net.encoder.coverage  # type: ignore[return-value]
+
+    def _encoder_kwargs(self) -> dict[str, Any]:
+        return dict(n_glimpses=self.n_glimpses, glimpse_size=self.glimpse_size, glimpse_kwargs=self.glimpse_kwargs)
+
+
+POLICY_ALIASES: dict[str, type[RecurrentQPolicy]] = {
+    "AGDQNPolicy": AGDQNPolicy,
+    "DARQNPolicy": DARQNPolicy,
+    "DRQNPolicy": DRQNPolicy,
+    "MlpDRQNPolicy": MlpDRQNPolicy,
+    "CnnPolicy": CnnPolicy,
+    "MlpPolicy": MlpPolicy,
+}
+
+__all__: Sequence[str] = [*POLICY_ALIASES, "POLICY_ALIASES"]

@@ -1,0 +1,401 @@
+"""
+The recurrent Q policy base shared by DRQN, DARQN, AG-DQN and the feed-forward Double DQN baseline.
+
+Every policy is ``encoder -> recurrent core (LSTM) -> Q head``. The policies differ only in their
+:class:`RecurrentEncoder`; the core, the head (with the DQN extensions), the unrolling over sequences,
+the state handling of ``predict`` and the checkpointing live here once.
+"""
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import is_image_space, preprocess_obs
+from stable_baselines3.common.type_aliases import Schedule
+from torch import nn
+
+from sb3_agdqn.common.type_aliases import RecurrentState
+from sb3_agdqn.nets.q_network import QHead
+
+
+class RecurrentEncoder(nn.Module):
+    """
+    Turns an observation (and the previous recurrent state) into the input of the recurrent core.
+
+    The work is split in two so that time-independent parts run batched over all ``B * T`` frames:
+    :meth:`encode_frames` sees frames only; :meth:`attend` runs once per time step and may read the
+    core's previous hidden state ``h_prev`` and the encoder's own extra state (AG-DQN's glimpse
+    locations and second LSTM). Encoders with ``uses_hidden = False`` and no extra state let the
+    core run over the whole sequence in one call.
+
+    :param features_dim: size of the vector :meth:`attend` returns
+    """
+
+    uses_hidden: bool = False
+
+    def __init__(self, features_dim: int) -> None:
+        super().__init__()
+        self.features_dim = features_dim
+
+    def extra_state_shapes(self) -> tuple[tuple[int, ...], ...]:
+        """Shapes (without batch) of the state entries this encoder adds after the core's ``(h, c)``."""
+        return ()
+
+    def initial_extra_state(self, batch_size: int, device: th.device) -> RecurrentState:
+        """The extra state at an episode start."""
+        return ()
+
+    def encode_frames(self, frames: th.Tensor) -> th.Tensor:
+        """Time-independent encoding of preprocessed frames ``(N, *obs_shape)``."""
+        return frames
+
+    def attend(self, encoded: th.Tensor, h_prev: th.Tensor | None, extra: RecurrentState) -> th.Tensor:
+        """One step: encoded frames ``(B, ...)`` (and the previous state) -> core input ``(B, features_dim)``."""
+        raise NotImplementedError
+
+    def update_extra_state(self, h: th.Tensor, extra: RecurrentState) -> RecurrentState:
+        """The extra state after the core produced ``h`` at this step."""
+        return extra
+
+
+class RecurrentQNetwork(nn.Module):
+    """
+    Encoder, LSTM core and Q head: maps a sequence of observations and a start state to head outputs.
+
+    :param observation_space: observation space (channel-first for images, as SB3 transposes them)
+    :param encoder: the policy's encoder
+    :param n_actions: number of discrete actions
+    :param lstm_hidden_size: size of the LSTM core; 0 builds a feed-forward network (no core, empty state)
+    :param head_kwargs: keyword arguments of :class:`QHead` (net_arch, dueling, noisy, n_atoms, ...)
+    :param normalize_images: divide uint8 images by 255
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        encoder: RecurrentEncoder,
+        n_actions: int,
+        lstm_hidden_size: int,
+        head_kwargs: dict[str, Any],
+        normalize_images: bool = True,
+    ) -> None:
+        super().__init__()
+        if lstm_hidden_size < 0:
+            raise ValueError(f"`lstm_hidden_size` must be >= 0 (0 = feed-forward), got {lstm_hidden_size}")
+        self.observation_space = observation_space
+        self.normalize_images = normalize_images
+        self.encoder = encoder
+        self.lstm_hidden_size = lstm_hidden_size
+        self.lstm = nn.LSTM(encoder.features_dim, lstm_hidden_size, batch_first=True) if lstm_hidden_size else None
+        head_input = lstm_hidden_size if lstm_hidden_size else encoder.features_dim
+        self.q_head = QHead(head_input, n_actions, **head_kwargs)
+
+    @property
+    def is_recurrent(self) -> bool:
+        return self.lstm is not None
+
+    @property
+    def state_shapes(self) -> tuple[tuple[int, ...], ...]:
+        """Shapes (without batch) of the recurrent state entries: ``(h, c, *encoder extras)``."""
+        if self.lstm is None:
+            return ()
+        hidden = (self.lstm_hidden_size,)
+        return (hidden, hidden, *self.encoder.extra_state_shapes())
+
+    def initial_state(self, batch_size: int, device: th.device | None = None) -> RecurrentState:
+        """The state at an episode start: zeros for the core plus the encoder's own initial extras."""
+        if self.lstm is None:
+            return ()
+        device = device if device is not None else next(self.parameters()).device
+        zeros = th.zeros(batch_size, self.lstm_hidden_size, device=device)
+        return (zeros, zeros.clone(), *self.encoder.initial_extra_state(batch_size, device))
+
+    def reset_state(self, state: RecurrentState, episode_start: th.Tensor) -> RecurrentState:
+        """Replace the state of the rows where ``episode_start`` is set by the initial state."""
+        if not state:
+            return state
+        initial = self.initial_state(episode_start.shape[0], episode_start.device)
+        reset = episode_start.bool()
+        return tuple(th.where(reset.view(-1, *([1] * (s.dim() - 1))), init, s) for s, init in zip(state, initial))
+
+    def _preprocess(self, obs: th.Tensor) -> th.Tensor:
+        return preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images).float()
+
+    def unroll(self, observations: th.Tensor, state: RecurrentState) -> tuple[th.Tensor, RecurrentState]:
+        """
+        Run the network over a sequence (no resets inside it).
+
+        :param observations: ``(B, T, *obs_shape)`` raw observations
+        :param state: the state before the first step (empty tuple for feed-forward networks)
+        :return: the head outputs ``(B, T, n_actions)`` (or ``(B, T, n_actions, n_atoms)`` log-probabilities
+            for C51) and the state after the last step
+        """
+        batch, steps = observations.shape[:2]
+        encoded = self.encoder.encode_frames(self._preprocess(observations.flatten(0, 1)))
+        if self.lstm is None:
+            features = self.encoder.attend(encoded, None, ())
+            return self.q_head(features).unflatten(0, (batch, steps)), ()
+        encoded = encoded.unflatten(0, (batch, steps))
+        h, c, *extra = state
+        if not self.encoder.uses_hidden and not extra:
+            # Nothing depends on the previous step: encode every frame at once, one LSTM call.
+            features = self.encoder.attend(encoded.flatten(0, 1), None, ()).unflatten(0, (batch, steps))
+            core_out, (h_n, c_n) = self.lstm(features, (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous()))
+            new_state: RecurrentState = (h_n[0], c_n[0])
+        else:
+            outputs = []
+            extras: RecurrentState = tuple(extra)
+            hc = (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous())
+            for t in range(steps):
+                features = self.encoder.attend(encoded[:, t], hc[0][0], extras)
+                out, hc = self.lstm(features.unsqueeze(1), hc)
+                extras = self.encoder.update_extra_state(hc[0][0], extras)
+                outputs.append(out)
+            core_out = th.cat(outputs, dim=1)
+            new_state = (hc[0][0], hc[1][0], *extras)
+        return self.q_head(core_out.flatten(0, 1)).unflatten(0, (batch, steps)), new_state
+
+    def q_values(self, head_output: th.Tensor) -> th.Tensor:
+        """Q-values from head outputs (the expectation over the support for C51)."""
+        if self.q_head.n_atoms == 1:
+            return head_output
+        return (head_output.exp() * self.q_head.support).sum(-1)
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        """Q-values of single observations ``(B, *obs_shape)`` from the initial state (SB3's QNetwork API)."""
+        out, _ = self.unroll(obs.unsqueeze(1), self.initial_state(obs.shape[0], obs.device))
+        return self.q_values(out[:, 0])
+
+
+class RecurrentQPolicy(BasePolicy):
+    """
+    Base policy of :class:`sb3_agdqn.AGDQN`: an online and a target :class:`RecurrentQNetwork`.
+
+    Subclasses only build their encoder (:meth:`make_encoder`) and declare their own keyword arguments
+    in :meth:`_encoder_kwargs` so checkpoints can rebuild them.
+
+    :param observation_space: observation space
+    :param action_space: action space (Discrete)
+    :param lr_schedule: learning rate schedule
+    :param net_arch: hidden layers of the Q-Network head
+    :param activation_fn: activation of the head
+    :param lstm_hidden_size: size of the (first) LSTM; 0 makes the policy feed-forward
+    :param dueling: dueling head, Q = V + (A - mean A)
+    :param noisy: factorised Gaussian noisy layers in the head (replaces epsilon-greedy)
+    :param noisy_sigma_0: initial noise scale of the noisy layers
+    :param n_atoms: 1 for the ordinary head, > 1 for a C51 categorical head (51 in the paper)
+    :param v_min: lower end of the C51 support
+    :param v_max: upper end of the C51 support
+    :param normalize_images: divide uint8 images by 255
+    :param optimizer_class: optimizer (Adam; pass ``optimizer_kwargs=dict(amsgrad=True)`` for the paper's AMSGrad)
+    :param optimizer_kwargs: optimizer keyword arguments
+    """
+
+    q_net: RecurrentQNetwork
+    q_net_target: RecurrentQNetwork
+    requires_image: bool | None = None  # True: image encoder, False: vector encoder, None: either
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        lstm_hidden_size: int = 256,
+        dueling: bool = False,
+        noisy: bool = False,
+        noisy_sigma_0: float = 0.5,
+        n_atoms: int = 1,
+        v_min: float = -10.0,
+        v_max: float = 10.0,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        if not isinstance(action_space, spaces.Discrete):
+            raise ValueError(f"`action_space` must be Discrete for a Q policy, got {action_space}")
+        self._check_observation_space(observation_space)
+        super().__init__(
+            observation_space,
+            action_space,
+            normalize_images=normalize_images,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+        )
+        self.net_arch = [256] if net_arch is None else list(net_arch)
+        self.activation_fn = activation_fn
+        self.lstm_hidden_size = lstm_hidden_size
+        self.head_kwargs = dict(
+            net_arch=self.net_arch,
+            activation_fn=activation_fn,
+            dueling=dueling,
+            noisy=noisy,
+            noisy_sigma_0=noisy_sigma_0,
+            n_atoms=n_atoms,
+            v_min=v_min,
+            v_max=v_max,
+        )
+        self._build(lr_schedule)
+
+    def _check_observation_space(self, observation_space: spaces.Space) -> None:
+        if not isinstance(observation_space, spaces.Box):
+            raise ValueError(f"`observation_space` must be a Box for {type(self).__name__}, got {observation_space}")
+        is_image = is_image_space(observation_space, check_channels=False, normalized_image=False)
+        if self.requires_image is True and not is_image:
+            raise ValueError(
+                f"`policy` {type(self).__name__} needs image observations (uint8 Box of shape (C, H, W) or "
+                f"(H, W, C)), got {observation_space}; use 'MlpDRQNPolicy' or 'MlpPolicy' for vectors"
+            )
+        if self.requires_image is False and is_image:
+            raise ValueError(
+                f"`policy` {type(self).__name__} is for vector observations, got the image space "
+                f"{observation_space}; use 'AGDQNPolicy', 'DARQNPolicy', 'DRQNPolicy' or 'CnnPolicy'"
+            )
+
+    def make_encoder(self) -> RecurrentEncoder:
+        """Build a fresh encoder (called twice: online and target networks)."""
+        raise NotImplementedError
+
+    def _encoder_kwargs(self) -> dict[str, Any]:
+        """The subclass's own constructor arguments, saved with the policy."""
+        return {}
+
+    def make_q_net(self) -> RecurrentQNetwork:
+        return RecurrentQNetwork(
+            self.observation_space,
+            self.make_encoder(),
+            int(self.action_space.n),  # type: ignore[attr-defined]
+            self.lstm_hidden_size,
+            self.head_kwargs,
+            normalize_images=self.normalize_images,
+        ).to(self.device)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        self.q_net = self.make_q_net()
+        self.q_net_target = self.make_q_net()
+        self.q_net_target.load_state_dict(self.q_net.state_dict())
+        self.q_net_target.train(False)
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self.q_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+
+    @property
+    def is_recurrent(self) -> bool:
+        return self.q_net.is_recurrent
+
+    @property
+    def state_shapes(self) -> tuple[tuple[int, ...], ...]:
+        return self.q_net.state_shapes
+
+    def initial_state(self, batch_size: int) -> RecurrentState:
+        return self.q_net.initial_state(batch_size, self.device)
+
+    def reset_noise(self) -> None:
+        """Resample the noisy layers of both networks (no-op without ``noisy=True``)."""
+        self.q_net.q_head.reset_noise()
+        self.q_net_target.q_head.reset_noise()
+
+    def forward(self, obs: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        return self._predict(obs, deterministic)
+
+    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        """Greedy actions from the initial state (feed-forward use; recurrent callers use :meth:`step`)."""
+        return self.q_net(observation).argmax(dim=1)
+
+    def step(
+        self, observation: th.Tensor, state: RecurrentState, episode_start: th.Tensor
+    ) -> tuple[th.Tensor, RecurrentState, RecurrentState]:
+        """
+        One acting step for a batch of envs.
+
+        :param observation: ``(n_envs, *obs_shape)`` tensor
+        :param state: the state after the previous step
+        :param episode_start: ``(n_envs,)``; rows where it is set start from the initial state
+        :return: Q-values ``(n_envs, n_actions)``, the state used for this step (after resets: what the
+            replay buffer stores), and the state after it
+        """
+        state = self.q_net.reset_state(state, episode_start)
+        out, new_state = self.q_net.unroll(observation.unsqueeze(1), state)
+        return self.q_net.q_values(out[:, 0]), state, new_state
+
+    def state_to_tensor(self, state: tuple[np.ndarray, ...] | None, n_envs: int) -> RecurrentState:
+        """Validate a user-given numpy state and convert it (``None`` -> initial state)."""
+        if state is None or not self.is_recurrent:
+            return self.initial_state(n_envs)
+        shapes = self.state_shapes
+        if len(state) != len(shapes):
+            raise ValueError(
+                f"`state` must be a tuple of {len(shapes)} arrays of shapes (n_envs, *{shapes}), got {len(state)}"
+            )
+        tensors = []
+        for i, (array, shape) in enumerate(zip(state, shapes)):
+            array = np.asarray(array)
+            if array.shape != (n_envs, *shape):
+                raise ValueError(f"`state[{i}]` must have shape {(n_envs, *shape)}, got {array.shape}")
+            tensors.append(th.as_tensor(array, dtype=th.float32, device=self.device))
+        return tuple(tensors)
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """
+        Greedy actions and the next recurrent state, as ``RecurrentPPO``'s policy does.
+
+        :param observation: one observation or a batch (one per env)
+        :param state: the state returned by the previous call (``None`` at the start)
+        :param episode_start: ``(n_envs,)`` flags; set rows restart from the initial state
+        :param deterministic: unused by the greedy policy (kept for the SB3 signature); the algorithm's
+            ``predict`` adds epsilon-greedy exploration when it is ``False``
+        :return: actions and the next state (a tuple of numpy arrays; ``None`` for feed-forward policies)
+        """
+        self.set_training_mode(False)
+        obs_tensor, vectorized = self.obs_to_tensor(observation)
+        n_envs = obs_tensor.shape[0]  # type: ignore[union-attr]
+        starts = np.zeros(n_envs, dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool)
+        if starts.shape != (n_envs,):
+            raise ValueError(f"`episode_start` must have shape ({n_envs},), got {starts.shape}")
+        if not deterministic and self.head_kwargs["noisy"]:
+            # Noisy nets act on sampled weights when exploring, on the mean weights when deterministic.
+            self.q_net.train(True)
+            self.q_net.q_head.reset_noise()
+        with th.no_grad():
+            state_tensor = self.state_to_tensor(state, n_envs)
+            q_values, _, next_state = self.step(obs_tensor, state_tensor, th.as_tensor(starts, device=self.device))  # type: ignore[arg-type]
+        actions = q_values.argmax(dim=1).cpu().numpy()
+        if not vectorized:
+            actions = actions.squeeze(axis=0)
+        if not self.is_recurrent:
+            return actions, None
+        return actions, tuple(s.cpu().numpy() for s in next_state)
+
+    def set_training_mode(self, mode: bool) -> None:
+        self.q_net.train(mode)
+        self.training = mode
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                net_arch=self.net_arch,
+                activation_fn=self.activation_fn,
+                lstm_hidden_size=self.lstm_hidden_size,
+                dueling=self.head_kwargs["dueling"],
+                noisy=self.head_kwargs["noisy"],
+                noisy_sigma_0=self.head_kwargs["noisy_sigma_0"],
+                n_atoms=self.head_kwargs["n_atoms"],
+                v_min=self.head_kwargs["v_min"],
+                v_max=self.head_kwargs["v_max"],
+                lr_schedule=self._dummy_schedule,
+                optimizer_class=self.optimizer_class,
+                optimizer_kwargs=self.optimizer_kwargs,
+                **self._encoder_kwargs(),
+            )
+        )
+        return data
