@@ -9,7 +9,7 @@ For 84x84x3 and 227x227x3 uint8 frames it prints
   truncation final observations, for a DRQN state ``(h, c)`` of 512 floats each stored in float32, in
   float16, and with no state stored; SB3's ``ReplayBuffer`` (obs and next_obs) measured the same way;
 - the median time to sample 32 sequences of 20 steps (uniform; and prioritized at 84x84, with the
-  priority update).
+  priority update), and that time against one DRQN training step on the same batch (target <= 10%).
 
 The buffers are filled with UAV-like episodes (the paper's env): lengths 5..20 steps, the 20-step ones
 truncated by the time limit and the shorter ones terminated by a collision or the finish, so the side
@@ -125,11 +125,36 @@ def main() -> None:
             side_store = len(buffer.final_observations) * frame_bytes / n_steps / frame_bytes
             print(f"| {label} | {name} (side store {side_store:.3f}) | {ratio:.3f} | {seconds * 1e3:.2f} ms ({what}) |")
             del buffer
-    # TRAINING-STEP COMPARISON (issue 3 target: sampling <= 10% of one training step): the lead adds it
-    # here once AGDQN's train step exists, by timing one gradient step of the DRQN / AG-DQN policy on the
-    # sampled batch. Nothing is estimated meanwhile; only the sampling time above is measured.
-    print("\ntraining-step comparison: not measured yet (added by the lead with the AGDQN training loop)")
+    print("\nsampling against one DRQN training step on the same batch (32 sequences x 20 steps):\n")
+    print("| frames | sample (median) | training step (median) | sample / training step |")
+    print("| --- | --- | --- | --- |")
+    for side, reps in ((84, 5), (227, 3)):
+        sample_s, train_s = time_training_step(side, reps)
+        print(f"| {side}x{side}x3 | {sample_s * 1e3:.1f} ms | {train_s * 1e3:.0f} ms | {sample_s / train_s:.1%} |")
 
+
+def time_training_step(side: int, repeats: int) -> tuple[float, float]:
+    """Median sampling time and median time of one AGDQN gradient step (DRQN policy) on a sampled batch."""
+    from stable_baselines3.common.envs import FakeImageEnv
+
+    from sb3_agdqn import AGDQN
+
+    env = FakeImageEnv(screen_height=side, screen_width=side, n_channels=3, discrete=True)
+    env.action_space = spaces.Discrete(3)
+    model = AGDQN("DRQNPolicy", env, buffer_size=2_000, sequence_length=SEQ_LEN, device="cpu", seed=0)
+    buffer = model.replay_buffer
+    frame_shape = (3, side, side)  # SB3 transposes images to channel-first before they reach the buffer
+    fill(buffer, 2_000, frame_shape)
+    model.policy.set_training_mode(True)
+    sample_s = median_time(lambda: buffer.sample(BATCH), repeats)
+
+    def train_step() -> None:
+        loss = model._sequence_loss(buffer.sample(BATCH))[0]
+        model.policy.optimizer.zero_grad()
+        loss.backward()
+        model.policy.optimizer.step()
+
+    return sample_s, median_time(train_step, repeats)
 
 if __name__ == "__main__":
     main()

@@ -48,6 +48,21 @@ def test_every_alias_learns(policy: str) -> None:
     assert all(name in online for name, _ in model.q_net_target.named_parameters())
 
 
+@pytest.mark.parametrize(
+    ("policy", "extractor"),
+    [
+        ("DRQNPolicy", "NatureCNN"),
+        ("CnnPolicy", "NatureCNN"),
+        ("MlpDRQNPolicy", "FlattenExtractor"),
+        ("MlpPolicy", "FlattenExtractor"),
+    ],
+)
+def test_frame_encoder_uses_the_right_extractor(policy: str, extractor: str) -> None:
+    model = make_model(policy)
+    for net in (model.q_net, model.q_net_target):
+        assert type(net.encoder.features_extractor).__name__ == extractor
+
+
 def test_default_policy_is_agdqn() -> None:
     model = AGDQN(env=make_image_env(), policy_kwargs=policy_kwargs_for("AGDQNPolicy"), buffer_size=100)
     assert type(model.policy).__name__ == "AGDQNPolicy"

@@ -46,17 +46,18 @@ class DRQNPolicy(RecurrentQPolicy):
         features_extractor_kwargs: dict[str, Any] | None = None,
         **kwargs: Any,
     ) -> None:
-        self.features_extractor_class = features_extractor_class or self.default_features_extractor
-        self.features_extractor_kwargs = features_extractor_kwargs or {}
+        # Not ``features_extractor_class``: SB3's BaseModel.__init__ overwrites that attribute with its own default.
+        self.frame_extractor_class = features_extractor_class or self.default_features_extractor
+        self.frame_extractor_kwargs = dict(features_extractor_kwargs or {})
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
 
     def make_encoder(self) -> RecurrentEncoder:
-        return FrameEncoder(self.features_extractor_class(self.observation_space, **self.features_extractor_kwargs))
+        return FrameEncoder(self.frame_extractor_class(self.observation_space, **self.frame_extractor_kwargs))
 
     def _encoder_kwargs(self) -> dict[str, Any]:
         return dict(
-            features_extractor_class=self.features_extractor_class,
-            features_extractor_kwargs=self.features_extractor_kwargs,
+            features_extractor_class=self.frame_extractor_class,
+            features_extractor_kwargs=self.frame_extractor_kwargs,
         )
 
 
