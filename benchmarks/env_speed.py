@@ -22,12 +22,16 @@ import numpy as np
 import pybullet
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-import uav_env  # noqa: E402  (registers the ids)
-from uav_env.course import FORWARD, generate_layout, layout_seed  # noqa: E402
+import uav_env  # noqa: F401  (registers the ids)
+from uav_env.course import FORWARD, generate_layout, layout_seed
 
 
-def speed(size: int, n_steps: int, n_render: int, n_reset: int) -> dict[str, float]:
-    """Steps/s with random actions, bare render rate and reset time at one image size."""
+def speed(size: int, n_steps: int, n_reset: int, blocks: int = 10) -> dict[str, float]:
+    """Steps/s with random actions, bare render rate and reset time at one image size.
+
+    Env steps, bare renders and resets are timed in interleaved blocks, so that load from other
+    processes on a shared machine affects all three alike.
+    """
     env = gym.make("UAVObstacleAvoidance-v0", image_size=size)
     u = env.unwrapped
     rng = np.random.default_rng(0)
@@ -35,45 +39,50 @@ def speed(size: int, n_steps: int, n_render: int, n_reset: int) -> dict[str, flo
     for _ in range(50):  # warm up: fill the body pool so no body is created while timing
         env.reset()
     actions = rng.integers(0, 3, size=n_steps).tolist()
-    t_reset = 0.0
-    n_resets = 0
-    t0 = time.perf_counter()
-    for a in actions:
-        _, _, term, trunc, _ = env.step(a)
-        if term or trunc:
-            t1 = time.perf_counter()
+    t_steps = t_step_resets = t_render = t_reset = t_layout = 0.0
+    n_episode_resets = 0
+    per_block, resets_per_block = n_steps // blocks, max(n_reset // blocks, 1)
+    layout_i = 0
+    for b in range(blocks):
+        t0 = time.perf_counter()
+        for a in actions[b * per_block:(b + 1) * per_block]:
+            _, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                t1 = time.perf_counter()
+                env.reset()
+                t_step_resets += time.perf_counter() - t1
+                n_episode_resets += 1
+        t_steps += time.perf_counter() - t0
+
+        x, y = float(u.position[0]), float(u.position[1])  # same scene, same viewpoint
+        t0 = time.perf_counter()
+        for _ in range(per_block):
+            u.scene.render(x, y)
+        t_render += time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        for _ in range(resets_per_block):
             env.reset()
-            t_reset += time.perf_counter() - t1
-            n_resets += 1
-    total = time.perf_counter() - t0
-
-    env.reset(seed=1)
-    x, y = float(u.position[0]), float(u.position[1])
-    t0 = time.perf_counter()
-    for _ in range(n_render):
-        u.scene.render(x, y)
-    render_rate = n_render / (time.perf_counter() - t0)
-
-    t0 = time.perf_counter()
-    for _ in range(n_reset):
-        env.reset()
-    reset_ms = (time.perf_counter() - t0) / n_reset * 1e3
-    t0 = time.perf_counter()
-    for i in range(n_reset):
-        generate_layout(u.course, u.difficulty, layout_seed("train", i))
-    layout_ms = (time.perf_counter() - t0) / n_reset * 1e3
+        t_reset += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for _ in range(resets_per_block):
+            generate_layout(u.course, u.difficulty, layout_seed("train", layout_i))
+            layout_i += 1
+        t_layout += time.perf_counter() - t0
     env.close()
-    step_rate = n_steps / (total - t_reset)
+    n_done, n_resets = per_block * blocks, resets_per_block * blocks
+    step_only = n_done / (t_steps - t_step_resets)
+    render_rate = n_done / t_render
     return dict(
         size=size,
-        steps_per_s=n_steps / total,
-        step_only_per_s=step_rate,
+        steps_per_s=n_done / t_steps,
+        step_only_per_s=step_only,
         render_per_s=render_rate,
-        ratio=step_rate / render_rate,
-        ratio_with_resets=(n_steps / total) / render_rate,
-        steps_per_episode=n_steps / max(n_resets, 1),
-        reset_ms=reset_ms,
-        layout_ms=layout_ms,
+        ratio=step_only / render_rate,
+        ratio_with_resets=(n_done / t_steps) / render_rate,
+        steps_per_episode=n_done / max(n_episode_resets, 1),
+        reset_ms=t_reset / n_resets * 1e3,
+        layout_ms=t_layout / n_resets * 1e3,
         render_ms=1e3 / render_rate,
     )
 
@@ -113,20 +122,61 @@ def anchors(env_id: str, n_layouts: int) -> dict[str, dict[str, float]]:
     return out
 
 
+def dqn_calibration(n_obstacles: int, steps: int = 40_000, n_eval: int = 100) -> tuple[float, float]:
+    """SB3 DQN with 4 stacked frames on the 64 px env; success and return on eval layouts 0..n_eval-1.
+
+    A difficulty check, not a tuned agent: one seed, plain SB3 hyperparameters.
+    """
+    import torch
+    from stable_baselines3 import DQN
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecFrameStack
+
+    torch.set_num_threads(1)
+    kw = dict(n_obstacles=n_obstacles)
+    venv = VecFrameStack(make_vec_env("UAVObstacleAvoidanceSmall-v0", n_envs=1, seed=0, env_kwargs=kw), 4)
+    model = DQN("CnnPolicy", venv, buffer_size=15_000, learning_starts=1000, exploration_fraction=0.3,
+                exploration_final_eps=0.05, target_update_interval=1000, train_freq=4, learning_rate=2.5e-4,
+                gamma=0.99, seed=0, verbose=0)
+    model.learn(steps)
+    ev = VecFrameStack(make_vec_env("UAVObstacleAvoidanceSmall-v0", n_envs=1, seed=1, env_kwargs=dict(
+        kw, layout_split="eval", randomize_appearance=False)), 4)
+    succ, rets = [], []
+    for i in range(n_eval):
+        ev.set_options({"layout": i})
+        obs, done, ret = ev.reset(), False, 0.0
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            obs, r, d, info = ev.step(action)
+            ret, done = ret + float(r[0]), bool(d[0])
+        succ.append(info[0]["is_success"])
+        rets.append(ret)
+    return float(np.mean(succ)), float(np.mean(rets))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short run (smoke test)")
+    parser.add_argument("--dqn-calibration", type=int, metavar="N_OBSTACLES", default=None,
+                        help="instead: train SB3 DQN (4 frames, 40k steps, 64 px) and report eval success")
     args = parser.parse_args()
+    if args.dqn_calibration is not None:
+        success, ret = dqn_calibration(args.dqn_calibration)
+        print(f"DQN + 4 frames, 40k steps, 64 px, n_obstacles={args.dqn_calibration}: "
+              f"eval success {success:.0%}, mean return {ret:.1f} (eval layouts 0..99)")
+        return
     scale = 0.1 if args.quick else 1.0
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"python {platform.python_version()}, pybullet {pybullet.getAPIVersion()}, numpy {np.__version__}, "
-          f"gymnasium {gym.__version__}, {os.cpu_count()} CPUs, TinyRenderer, shadows off")
+          f"gymnasium {gym.__version__}, {os.cpu_count()} CPUs "
+          f"(1-min load average at start {load:.1f}), TinyRenderer, shadows off")
     print("\n### Speed (UAVObstacleAvoidance-v0 defaults, random actions, gym.make wrappers included)\n")
     print("| image | env steps/s (incl. resets) | env steps/s (step only) | bare render/s | ratio step/render "
           "| ratio incl. resets | steps/episode | reset ms (layout ms + render ms) |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for size, n in ((227, 1000), (84, 3000), (64, 4000)):
         n_steps = max(int(n * scale), 50)
-        s = speed(size, n_steps, n_render=n_steps, n_reset=max(int(200 * scale), 20))
+        s = speed(size, n_steps, n_reset=max(int(200 * scale), 20))
         print(f"| {size}x{size} | {s['steps_per_s']:.0f} | {s['step_only_per_s']:.0f} | {s['render_per_s']:.0f} "
               f"| {s['ratio']:.2f} | {s['ratio_with_resets']:.2f} | {s['steps_per_episode']:.1f} "
               f"| {s['reset_ms']:.2f} ({s['layout_ms']:.2f} + {s['render_ms']:.2f}) |", flush=True)

@@ -17,7 +17,8 @@ glimpses of 32x32, the default ``GlimpseNetworkEncoder``) it prints
 - **train step**: one gradient step on 32 sequences of 20 steps (``sequence_length=20``, no burn-in,
   stored start states), i.e. ``AGDQN._sequence_loss`` (online unroll with grad, target unroll without)
   + ``backward`` + gradient clipping + ``optimizer.step``, on a batch sampled from a filled replay buffer;
-  median of ``--train-reps`` steps after one warm-up step (the sampling itself is not timed).
+  median of ``--train-reps`` steps after one warm-up step, the policies taking turns step by step (the
+  sampling itself is not timed).
 
 and the ratios to DRQN, with the targets of issue 4 (AG-DQN <= 0.5x DRQN's MACs, <= 1.0x its latency and
 training-step time). ``--no-mkldnn`` runs everything under ``torch.backends.mkldnn.flags(enabled=False)``
@@ -26,9 +27,11 @@ training-step time). ``--no-mkldnn`` runs everything under ``torch.backends.mkld
 
 import argparse
 import contextlib
+import json
 import statistics
 import time
-from collections.abc import Callable, Iterator
+import warnings
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -39,24 +42,11 @@ from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
 from sb3_agdqn import AGDQN, AGDQNPolicy, DARQNPolicy, DRQNPolicy
-from sb3_agdqn.common.policies import RecurrentEncoder
-from sb3_agdqn.nets.encoders import FrameEncoder
 
 IMAGE_SHAPE = (3, 227, 227)
 N_ACTIONS = 3
 BATCH, SEQ_LEN = 32, 20
 BUFFER_STEPS = 64  # one long episode; sequences of 21 observations are sampled from it
-
-
-class NatureDRQNPolicy(DRQNPolicy):
-    """
-    DRQNPolicy with its NatureCNN guaranteed: SB3's ``BaseModel.__init__`` resets ``features_extractor_class``
-    to ``FlattenExtractor`` after ``DRQNPolicy`` set it, so a plain ``DRQNPolicy`` may feed the raw pixels
-    to the LSTM. Used only when that happens (the benchmark says so).
-    """
-
-    def make_encoder(self) -> RecurrentEncoder:
-        return FrameEncoder(NatureCNN(self.observation_space))  # type: ignore[arg-type]
 
 
 POLICIES: dict[str, tuple[type, dict[str, Any]]] = {
@@ -68,7 +58,11 @@ POLICIES: dict[str, tuple[type, dict[str, Any]]] = {
 
 def make_env() -> FakeImageEnv:
     return FakeImageEnv(
-        action_dim=N_ACTIONS, screen_height=IMAGE_SHAPE[1], screen_width=IMAGE_SHAPE[2], n_channels=3, channel_first=True
+        action_dim=N_ACTIONS,
+        screen_height=IMAGE_SHAPE[1],
+        screen_width=IMAGE_SHAPE[2],
+        n_channels=3,
+        channel_first=True,
     )
 
 
@@ -85,10 +79,10 @@ def build(name: str, seed: int = 0) -> AGDQN:
         device="cpu",
     )
     model = AGDQN(policy_class, make_env(), **kwargs)
-    encoder = model.policy.q_net.encoder
-    if policy_class is DRQNPolicy and not isinstance(getattr(encoder, "features_extractor", None), NatureCNN):
-        print(f"note: DRQNPolicy built a {type(encoder.features_extractor).__name__}, not NatureCNN; using NatureDRQNPolicy")
-        model = AGDQN(NatureDRQNPolicy, make_env(), **kwargs)
+    extractor = getattr(model.policy.q_net.encoder, "features_extractor", None)
+    if policy_class is DRQNPolicy and not isinstance(extractor, NatureCNN):
+        # Guards against comparing with raw pixels fed to the LSTM (an early DRQNPolicy did that).
+        raise RuntimeError(f"DRQNPolicy must encode frames with NatureCNN, got {type(extractor).__name__}")
     return model
 
 
@@ -162,27 +156,83 @@ def fill_buffer(model: AGDQN, n_steps: int = BUFFER_STEPS, seed: int = 0) -> Non
     states = tuple(s.cpu().numpy() for s in model.policy.initial_state(1)) if buffer.state_shapes else ()
     for t in range(n_steps):
         done = np.array([t == n_steps - 1])
-        buffer.add(frames[t % 8], frames[(t + 1) % 8], np.array([t % N_ACTIONS]), np.zeros(1), done, [{}], states=states)
+        buffer.add(
+            frames[t % 8], frames[(t + 1) % 8], np.array([t % N_ACTIONS]), np.zeros(1), done, [{}], states=states
+        )
 
 
-def measure_train_step(model: AGDQN, reps: int) -> float:
-    """Median seconds of loss + backward + clip + optimizer step on 32 sequences of 20 steps."""
-    fill_buffer(model)
+def train_step(model: AGDQN) -> float:
+    """Seconds of loss + backward + clip + optimizer step on a fresh batch of 32 sequences of 20 steps."""
     policy = model.policy
-    policy.set_training_mode(True)
+    data = model.replay_buffer.sample(BATCH)  # not timed
+    start = time.perf_counter()
+    loss, _, _ = model._sequence_loss(data)
+    policy.optimizer.zero_grad()
+    loss.backward()
+    th.nn.utils.clip_grad_norm_(policy.parameters(), model.max_grad_norm)
+    policy.optimizer.step()
+    return time.perf_counter() - start
+
+
+def measure_train_steps(models: dict[str, AGDQN], reps: int) -> dict[str, float]:
+    """Median seconds of one training step per policy; the policies take turns, rep by rep."""
+    for model in models.values():
+        fill_buffer(model)
+        model.policy.set_training_mode(True)
+        train_step(model)  # warm-up: allocations, oneDNN primitives
+    times: dict[str, list[float]] = {name: [] for name in models}
+    for _ in range(reps):
+        for name, model in models.items():
+            times[name].append(train_step(model))
+    return {name: statistics.median(values) for name, values in times.items()}
+
+
+def _median_ms(fn: Callable[[], Any], reps: int, warmup: int = 3) -> float:
+    for _ in range(warmup):
+        fn()
     times = []
-    for i in range(reps + 1):  # the first step warms up (allocations, oneDNN primitives)
-        data = model.replay_buffer.sample(BATCH)
+    for _ in range(reps):
         start = time.perf_counter()
-        loss, _, _ = model._sequence_loss(data)
-        policy.optimizer.zero_grad()
-        loss.backward()
-        th.nn.utils.clip_grad_norm_(policy.parameters(), model.max_grad_norm)
-        policy.optimizer.step()
-        if i > 0:
-            times.append(time.perf_counter() - start)
-    model.replay_buffer.reset()  # free the frames before the next policy
-    return statistics.median(times)
+        fn()
+        times.append(time.perf_counter() - start)
+    return 1e3 * statistics.median(times)
+
+
+def lstm_probe(size: int = 256, steps: int = SEQ_LEN + 1) -> None:
+    """
+    Step-by-step LSTM cost, as the recurrent base runs it for AG-DQN and DARQN (one ``nn.LSTM`` call per
+    step), against ``torch.lstm_cell`` on the same weights: batch 1 without grad (a decision) and a loop
+    of ``steps`` steps at batch 32 with backward (a training unroll).
+    """
+    lstm = nn.LSTM(size, size, batch_first=True)
+    weights = (lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0)
+
+    def by_module(batch: int, n: int) -> th.Tensor:
+        x, hc = th.ones(batch, 1, size), (th.zeros(1, batch, size), th.zeros(1, batch, size))
+        outs = []
+        for _ in range(n):
+            out, hc = lstm(x, hc)
+            outs.append(out)
+        return th.cat(outs, 1)
+
+    def by_cell(batch: int, n: int) -> th.Tensor:
+        x, hc = th.ones(batch, size), (th.zeros(batch, size), th.zeros(batch, size))
+        outs = []
+        for _ in range(n):
+            hc = th.lstm_cell(x, hc, *weights)
+            outs.append(hc[0])
+        return th.stack(outs, 1)
+
+    rows = []
+    for name, fn in (("nn.LSTM per step", by_module), ("torch.lstm_cell", by_cell)):
+        with th.no_grad():
+            decision = _median_ms(lambda fn=fn: fn(1, 1), reps=200)
+            with th.backends.mkldnn.flags(enabled=False):
+                decision_off = _median_ms(lambda fn=fn: fn(1, 1), reps=200)
+        unroll = _median_ms(lambda fn=fn: fn(BATCH, steps).sum().backward(), reps=10)
+        rows.append(f"  {name:<17} {decision:8.3f} {decision_off:9.3f} {unroll:12.1f}")
+    print(f"LSTM({size}, {size}) probe (ms): {'batch 1':>8} {'(oneDNN off)':>9} {f'{BATCH}x{steps} fwd+bwd':>12}")
+    print("\n".join(rows))
 
 
 def describe_extraction(cnn: nn.Sequential) -> str:
@@ -211,10 +261,20 @@ def main() -> None:
     parser.add_argument("--train-reps", type=int, default=3)
     parser.add_argument("--no-mkldnn", action="store_true", help="disable oneDNN (LSTM and convolutions)")
     parser.add_argument("--quick", action="store_true", help="smoke run: few reps, no training step")
+    parser.add_argument(
+        "--glimpse-kwargs",
+        type=json.loads,
+        default={},
+        help="JSON overrides of AG-DQN's glimpse_kwargs, e.g. '{\"extraction_first_stride\": 1}'",
+    )
     args = parser.parse_args()
     if args.quick:
         args.latency_reps, args.train_reps = 10, 0
     th.set_num_threads(args.threads)
+    if args.glimpse_kwargs:
+        POLICIES["AG-DQN"][1]["glimpse_kwargs"] = dict(args.glimpse_kwargs)
+    # Toggling oneDNN warns about Intel-GPU TF32, irrelevant here.
+    warnings.filterwarnings("ignore", message="TF32 acceleration on top of oneDNN")
     flags: contextlib.AbstractContextManager[Any] = (
         th.backends.mkldnn.flags(enabled=False) if args.no_mkldnn else contextlib.nullcontext()
     )
@@ -232,7 +292,8 @@ def run(args: argparse.Namespace) -> None:
     encoder = agdqn_policy.q_net.encoder
     print(
         f"AG-DQN: {encoder.n_glimpses} glimpses of {encoder.glimpse_size}x{encoder.glimpse_size}, coverage "
-        f"{agdqn_policy.coverage:.1%}; Extraction Network: {describe_extraction(encoder.extraction.cnn)}"
+        f"{agdqn_policy.coverage:.1%}; Extraction Network: {describe_extraction(encoder.extraction.cnn)}; "
+        f"glimpse_kwargs {agdqn_policy.glimpse_kwargs}"
     )
     macs, lstm_macs, params = {}, {}, {}
     for name, model in models.items():
@@ -241,10 +302,7 @@ def run(args: argparse.Namespace) -> None:
         breakdown = ", ".join(f"{part} {value / 1e6:.2f} M" for part, value in parts.items())
         print(f"  {name:<7} MACs by part: {breakdown}")
     latency = measure_latency(models, args.latency_reps)
-    train: dict[str, float] = {}
-    for name, model in models.items():
-        if args.train_reps > 0:
-            train[name] = measure_train_step(model, args.train_reps)
+    train = measure_train_steps(models, args.train_reps) if args.train_reps > 0 else {}
 
     print()
     header = f"{'policy':<8} {'params':>9} {'MACs/decision':>14} {'(nn.LSTM)':>10} {'latency (ms)':>13}"
@@ -264,6 +322,8 @@ def run(args: argparse.Namespace) -> None:
         f"latency: median of {args.latency_reps} steps; train step: median of {args.train_reps} steps of "
         f"{BATCH} x {SEQ_LEN}; MACs exclude grid_sample and element-wise ops"
     )
+    print()
+    lstm_probe()
 
 
 if __name__ == "__main__":

@@ -301,3 +301,17 @@ def test_load_into_env_with_other_spaces(tmp_path) -> None:
     model.save(tmp_path / "m.zip")
     with pytest.raises(ValueError, match="spaces do not match"):
         AGDQN.load(tmp_path / "m.zip", env=gym.make("CartPole-v1"))
+
+
+def test_stepwise_unroll_equals_batched_unroll() -> None:
+    """The per-step core (used by attention encoders) and the one-call nn.LSTM path compute the same thing."""
+    model = make_model("DRQNPolicy")
+    net = model.q_net
+    obs = th.randint(0, 256, (3, 5, *model.observation_space.shape), dtype=th.uint8)
+    state = tuple(th.randn_like(s) for s in net.initial_state(3))
+    batched, batched_state = net.unroll(obs, state)
+    net.encoder.uses_hidden = True  # forces the step-by-step loop
+    stepwise, stepwise_state = net.unroll(obs, state)
+    th.testing.assert_close(stepwise, batched, rtol=1e-4, atol=1e-5)
+    for a, b in zip(stepwise_state, batched_state):
+        th.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)

@@ -121,6 +121,8 @@ class RecurrentQNetwork(nn.Module):
         return tuple(th.where(reset.view(-1, *([1] * (s.dim() - 1))), init, s) for s, init in zip(state, initial))
 
     def _preprocess(self, obs: th.Tensor) -> th.Tensor:
+        if obs.dtype == th.uint8 and self.normalize_images:
+            return obs.float().div_(255.0)  # in place: SB3's out-of-place division costs a copy of every frame
         return preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images).float()
 
     def unroll(self, observations: th.Tensor, state: RecurrentState) -> tuple[th.Tensor, RecurrentState]:
@@ -145,16 +147,19 @@ class RecurrentQNetwork(nn.Module):
             core_out, (h_n, c_n) = self.lstm(features, (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous()))
             new_state: RecurrentState = (h_n[0], c_n[0])
         else:
+            # Step by step with the LSTM's own weights: torch.lstm_cell is ~5x cheaper per step than nn.LSTM's
+            # oneDNN call on CPU, and gives the same result.
+            lstm = self.lstm
+            weights = (lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0)
             outputs = []
             extras: RecurrentState = tuple(extra)
-            hc = (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous())
             for t in range(steps):
-                features = self.encoder.attend(encoded[:, t], hc[0][0], extras)
-                out, hc = self.lstm(features.unsqueeze(1), hc)
-                extras = self.encoder.update_extra_state(hc[0][0], extras)
-                outputs.append(out)
-            core_out = th.cat(outputs, dim=1)
-            new_state = (hc[0][0], hc[1][0], *extras)
+                features = self.encoder.attend(encoded[:, t], h, extras)
+                h, c = th.lstm_cell(features, (h, c), *weights)
+                extras = self.encoder.update_extra_state(h, extras)
+                outputs.append(h)
+            core_out = th.stack(outputs, dim=1)
+            new_state = (h, c, *extras)
         return self.q_head(core_out.flatten(0, 1)).unflatten(0, (batch, steps)), new_state
 
     def q_values(self, head_output: th.Tensor) -> th.Tensor:

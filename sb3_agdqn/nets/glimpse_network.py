@@ -37,7 +37,9 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
     :param glimpse_size: g, the side of a glimpse in image pixels
     :param glimpse_features_dim: output size of the Extraction Network per glimpse
     :param extraction_channels: channels of the Extraction Network's convolution/max-pool pairs
-    :param extraction_first_stride: stride of the Extraction Network's first convolution
+    :param extraction_first_stride: stride of the Extraction Network's first convolution. The default 2
+        keeps AG-DQN cheaper than DRQN (16 glimpses of 32x32 on 227x227: 24.5 M MACs for the Extraction
+        Network instead of 98 M with stride 1, against 80.8 M for NatureCNN; see docs/architecture.md)
     :param attention_dim: size of the attention's reduced tokens and context vector
     :param n_heads: heads of the multi-head attention
     :param gating_hidden_dim: hidden size of the gating streams
@@ -60,7 +62,7 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         glimpse_size: int = 32,
         glimpse_features_dim: int = 128,
         extraction_channels: Sequence[int] = (32, 64),
-        extraction_first_stride: int = 1,
+        extraction_first_stride: int = 2,
         attention_dim: int = 128,
         n_heads: int = 4,
         gating_hidden_dim: int = 128,
@@ -76,6 +78,11 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
             raise ValueError(f"`n_glimpses` must be >= 1, got {n_glimpses}")
         if glimpse_size < 1:
             raise ValueError(f"`glimpse_size` must be >= 1, got {glimpse_size}")
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 3:
+            raise ValueError(
+                f"`observation_space` must be a channel-first image Box (C, H, W) for the Glimpse Network, "
+                f"got {observation_space}"
+            )
         super().__init__(features_dim)
         n_channels, height, width = observation_space.shape
         if glimpse_size > min(height, width):
@@ -131,7 +138,10 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         locations = extra[-1]
         batch = encoded.shape[0]
         glimpses = self.spatial_transformer(encoded, locations)  # (B, K, C, g, g)
-        features = self.extraction(glimpses.flatten(0, 1)).unflatten(0, (batch, self.n_glimpses))
+        # channels_last: on CPU, max-pool over NCHW maps is ~10x slower than over NHWC ones (it dominated
+        # the step); the convolutions keep the layout and Flatten still reads in (C, h, w) order.
+        glimpses = glimpses.flatten(0, 1).contiguous(memory_format=th.channels_last)
+        features = self.extraction(glimpses).unflatten(0, (batch, self.n_glimpses))
         context, weights = self.attention(features, h_prev)
         self.last_attention_weights = weights.detach()
         return self.gating(context, locations)

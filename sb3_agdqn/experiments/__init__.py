@@ -1,0 +1,26 @@
+"""
+Multi-seed experiments of the paper's studies: ``python -m sb3_agdqn.experiments compare|report|list``.
+
+- :mod:`~sb3_agdqn.experiments.studies`: the predefined studies (``comparison``, ``glimpses``,
+  ``extensions``) as run specs, with their configs from the zoo YAML files;
+- :mod:`~sb3_agdqn.experiments.runs`: the resumable runner (checkpoints, evaluation curves on unseen layouts);
+- :mod:`~sb3_agdqn.experiments.report`: plots, the markdown table and ``summary.json``;
+- :mod:`~sb3_agdqn.experiments.stats`: IQM and bootstrap confidence intervals.
+"""
+
+from sb3_agdqn.experiments.runs import RunSpec, run_one, run_study
+from sb3_agdqn.experiments.stats import bootstrap_band, iqm, stratified_bootstrap_ci
+from sb3_agdqn.experiments.studies import STUDIES, StudyError, build_specs, glimpse_settings
+
+__all__ = [
+    "STUDIES",
+    "RunSpec",
+    "StudyError",
+    "bootstrap_band",
+    "build_specs",
+    "glimpse_settings",
+    "iqm",
+    "run_one",
+    "run_study",
+    "stratified_bootstrap_ci",
+]

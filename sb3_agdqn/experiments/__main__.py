@@ -1,0 +1,113 @@
+"""
+Command line of the experiments::
+
+    python -m sb3_agdqn.experiments list    [--study comparison] [--image-size 48]
+    python -m sb3_agdqn.experiments compare --study comparison --seeds 0 1 2 --workers 2 [--algos agdqn ddqn]
+                                            [--steps 50000] [--eval-freq 2500] [--eval-episodes 20]
+                                            [--image-size 64] [--set learning_starts=2000] [--out DIR]
+    python -m sb3_agdqn.experiments report  --study comparison [--out DIR] [--thresholds 0.5 0.9]
+
+``--out`` defaults to ``docs/results/<study>``; runs live in ``<out>/runs/<algo>/seed_<k>/``.
+"""
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from sb3_agdqn.experiments.report import ReportError, make_report
+from sb3_agdqn.experiments.runs import RunSpecMismatch, run_study
+from sb3_agdqn.experiments.studies import DEFAULT_ENV_ID, STUDIES, StudyError, build_specs, describe, parse_set
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _study(text: str) -> str:
+    if text not in STUDIES:
+        raise argparse.ArgumentTypeError(f"unknown study {text!r}; choose one of {', '.join(STUDIES)}")
+    return text
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``compare`` / ``report`` / ``list`` parser."""
+    parser = argparse.ArgumentParser(prog="python -m sb3_agdqn.experiments", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    compare = commands.add_parser("compare", help="train the runs of a study (resumable)")
+    compare.add_argument("--study", type=_study, default="comparison", help=f"one of {', '.join(STUDIES)}")
+    compare.add_argument("--algos", nargs="+", help="subset of the study's algorithms (see `list`)")
+    compare.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    compare.add_argument("--steps", type=_positive, help="step budget per run (default: the zoo config's n_timesteps)")
+    compare.add_argument("--eval-freq", type=_positive, help="env steps between evaluations (default: budget / 20)")
+    compare.add_argument("--eval-episodes", type=_positive, default=20, help="episodes per evaluation")
+    compare.add_argument("--checkpoint-freq", type=_positive,
+                         help="env steps between checkpoints (default: about a quarter of the budget)")
+    compare.add_argument("--image-size", type=_positive, help="image side (glimpses rescale, keeping the coverage)")
+    compare.add_argument("--env", default=DEFAULT_ENV_ID, help="env id (and zoo YAML entry)")
+    compare.add_argument("--set", nargs="+", default=[], metavar="[ALGO.]KEY=VALUE",
+                         help="hyperparameter overrides (YAML values), for all algorithms having KEY or one")
+    compare.add_argument("--workers", type=_positive, default=1, help="parallel runs (processes, at most the cores)")
+    compare.add_argument("--out", type=Path, help="study folder (default docs/results/<study>)")
+    compare.add_argument("--keep-buffers", action="store_true", help="keep the replay buffers of finished runs")
+    compare.add_argument("--dry-run", action="store_true", help="print the run specs as JSON and exit")
+    compare.add_argument("--quiet", action="store_true", help="no line per evaluation")
+
+    report = commands.add_parser("report", help="plots, table and summary.json from the saved runs")
+    report.add_argument("--study", type=_study, default="comparison")
+    report.add_argument("--out", type=Path, help="study folder (default docs/results/<study>)")
+    report.add_argument("--runs", type=Path, help="runs folder (default <out>/runs)")
+    report.add_argument("--thresholds", nargs="+", type=float, default=[0.5, 0.9],
+                        help="success rates of the steps/time-to-reach columns")
+    report.add_argument("--anchors", type=Path, help="JSON {policy: {metric: value}} instead of computing them")
+    report.add_argument("--no-anchors", action="store_true", help="do not compute the env's anchors")
+
+    listing = commands.add_parser("list", help="the studies, their algorithms and configs")
+    listing.add_argument("--study", type=_study, help="one study (default: all)")
+    listing.add_argument("--image-size", type=_positive)
+    listing.add_argument("--env", default=DEFAULT_ENV_ID)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns the exit status (1 if a run failed, 2 for bad input)."""
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "list":
+            for study in [args.study] if args.study else list(STUDIES):
+                print(describe(study, image_size=args.image_size, env_id=args.env))
+            return 0
+        out = args.out or Path("docs/results") / args.study
+        if args.command == "compare":
+            specs = build_specs(
+                args.study, algos=args.algos, seeds=args.seeds, steps=args.steps, eval_freq=args.eval_freq,
+                eval_episodes=args.eval_episodes, image_size=args.image_size, env_id=args.env,
+                checkpoint_freq=args.checkpoint_freq, overrides=parse_set(args.set),
+            )
+            if args.dry_run:
+                print(json.dumps([spec.to_json() for spec in specs], indent=2))
+                return 0
+            results = run_study(specs, out / "runs", workers=args.workers, verbose=0 if args.quiet else 1,
+                                keep_buffer=args.keep_buffers)
+            failed = [r for r in results if r["status"] in ("failed", "locked")]
+            print(f"{len(results) - len(failed)}/{len(results)} runs done; report: "
+                  f"python -m sb3_agdqn.experiments report --study {args.study} --out {out}")
+            return 1 if failed else 0
+        anchors = json.loads(args.anchors.read_text()) if args.anchors else None
+        summary = make_report(out, runs_root=args.runs, thresholds=tuple(args.thresholds), anchors=anchors,
+                              with_anchors=not args.no_anchors)
+        print(f"wrote {out / 'results.md'}, {out / 'summary.json'} and {', '.join(summary['figures'])}")
+        return 0
+    except (StudyError, ReportError, RunSpecMismatch, ValueError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,287 @@
+"""
+The report of a study from its saved runs: PNG plots in the style of the paper's figures (mean over seeds
+with a 95% bootstrap band), a markdown table of the final values (mean, 95% bootstrap CI, IQM), wall-clock
+and steps to reach given success rates, beside the environment's anchors (random / always-forward /
+optimal-path policies on the same evaluation episodes). Writes ``results.md``, ``*.png`` and ``summary.json``.
+"""
+
+import json
+import math
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_agdqn.experiments.envs import compute_anchors
+from sb3_agdqn.experiments.runs import FINAL_MARKER, atomic_write_text, read_curve, write_json
+from sb3_agdqn.experiments.stats import bootstrap_band, iqm, stratified_bootstrap_ci
+from sb3_agdqn.experiments.studies import STUDIES
+
+METRICS = {  # curve column -> (title, axis label)
+    "discounted_return": ("Average discounted return per episode", "discounted return"),
+    "success_rate": ("Success rate", "success rate"),
+    "flight_distance": ("Average flight distance per episode", "flight distance (m)"),
+}
+TABLE_METRICS = ("discounted_return", "return", "success_rate", "flight_distance", "collision_rate")
+ANCHOR_STYLES = {"random": ":", "forward": "--", "optimal": "-."}
+
+
+class ReportError(ValueError):
+    """Nothing to report (no runs), or bad report arguments."""
+
+
+@dataclass
+class Run:
+    """A saved run: its spec, its evaluation rows and its ``final.json`` (``None`` while unfinished)."""
+
+    spec: dict[str, Any]
+    rows: list[dict[str, float]]
+    final: dict[str, Any] | None
+
+
+def load_runs(runs_root: Path) -> dict[str, list[Run]]:
+    """
+    The runs below ``runs_root`` (``<name>/seed_<k>/``), grouped by algorithm name, in study order.
+
+    :param runs_root: the runs folder
+    """
+    groups: dict[str, list[Run]] = {}
+    for spec_path in sorted(Path(runs_root).glob("*/seed_*/spec.json")):
+        spec = json.loads(spec_path.read_text())
+        rows = read_curve(spec_path.parent / "curve.csv")
+        if not rows:
+            continue
+        marker = spec_path.parent / FINAL_MARKER
+        final = json.loads(marker.read_text()) if marker.is_file() else None
+        groups.setdefault(spec["name"], []).append(Run(spec, rows, final))
+    if not groups:
+        raise ReportError(f"no runs with evaluations under {runs_root}")
+    study = next(iter(groups.values()))[0].spec["study"]
+    order = [entry.name for entry in STUDIES.get(study, [])]
+    names = sorted(groups, key=lambda n: (order.index(n) if n in order else len(order), n))
+    return {name: sorted(groups[name], key=lambda r: r.spec["seed"]) for name in names}
+
+
+def curve_matrix(runs: list[Run], metric: str) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Learning curves of one algorithm aligned on the scheduled evaluation steps.
+
+    :return: ``steps`` ``(P,)`` and ``values`` ``(n_seeds, P)`` (NaN where a seed has no such evaluation)
+    """
+    steps = np.array(sorted({row["eval_step"] for run in runs for row in run.rows}), dtype=np.float64)
+    values = np.full((len(runs), len(steps)), np.nan)
+    for i, run in enumerate(runs):
+        for row in run.rows:
+            values[i, np.searchsorted(steps, row["eval_step"])] = row.get(metric, np.nan)
+    return steps, values
+
+
+def first_reaching(rows: list[dict[str, float]], threshold: float) -> tuple[float, float] | None:
+    """``(timesteps, train_wall_s)`` of the first evaluation with success rate >= ``threshold``, or ``None``."""
+    for row in rows:
+        if row["success_rate"] >= threshold - 1e-12:
+            return row["timesteps"], row["train_wall_s"]
+    return None
+
+
+def _stat(values: list[float], seed: int) -> dict[str, Any]:
+    array = np.asarray([v for v in values if not math.isnan(v)], dtype=np.float64)
+    if array.size == 0:
+        return dict(mean=None, ci=[None, None], iqm=None, per_seed=list(values))
+    low, high = stratified_bootstrap_ci(array, seed=seed)
+    return dict(mean=float(array.mean()), ci=[low, high], iqm=iqm(array), per_seed=[float(v) for v in values])
+
+
+def summarize(groups: dict[str, list[Run]], thresholds: tuple[float, ...] = (0.5, 0.9)) -> dict[str, Any]:
+    """
+    Final values, wall-clock and threshold crossings per algorithm (final = the last evaluation of each
+    finished run).
+
+    :param groups: :func:`load_runs`'s result
+    :param thresholds: success rates for the "steps / time to reach" columns
+    """
+    out: dict[str, Any] = {}
+    for index, (name, runs) in enumerate(groups.items()):
+        finished = [run for run in runs if run.final is not None]
+        final_rows = [run.rows[-1] for run in finished]
+        spec = runs[0].spec
+        entry: dict[str, Any] = dict(
+            label=spec["label"], algo_class=spec["algo_class"], policy=spec["policy"],
+            config_source=spec.get("config_source", ""), hyperparams=spec["hyperparams"],
+            n_seeds=len(runs), n_finished=len(finished), seeds=[run.spec["seed"] for run in finished],
+            n_timesteps=spec["n_timesteps"],
+            final={m: _stat([row.get(m, math.nan) for row in final_rows], seed=100 * index + k)
+                   for k, m in enumerate(TABLE_METRICS)},
+            train_wall_s=_stat([float(run.final["train_wall_s"]) for run in finished], seed=100 * index + 50),
+            reach={},
+        )
+        for threshold in thresholds:
+            hits = [first_reaching(run.rows, threshold) for run in finished]
+            reached = [h for h in hits if h is not None]
+            entry["reach"][f"{threshold:g}"] = dict(
+                n_reached=len(reached), n_runs=len(finished),
+                steps_mean=float(np.mean([h[0] for h in reached])) if reached else None,
+                train_wall_s_mean=float(np.mean([h[1] for h in reached])) if reached else None,
+                per_seed=[None if h is None else dict(steps=h[0], train_wall_s=h[1]) for h in hits],
+            )
+        out[name] = entry
+    return out
+
+
+def study_anchors(groups: dict[str, list[Run]], out_dir: Path) -> tuple[dict[str, Any], float]:
+    """
+    The env's anchors on the runs' evaluation episodes, with the most common gamma of the runs (cached in
+    ``anchors.json``, recomputed when the env, episodes or gamma change).
+    """
+    specs = [runs[0].spec for runs in groups.values()]
+    gammas = Counter(float(s["hyperparams"].get("gamma", 0.99)) for s in specs)
+    gamma = gammas.most_common(1)[0][0]
+    first = specs[0]
+    key = dict(env_id=first["env_id"], env_kwargs=first["env_kwargs"], n_episodes=first["eval_episodes"],
+               gamma=gamma, eval_seed=first["eval_seed"])
+    cache = out_dir / "anchors.json"
+    if cache.is_file():
+        cached = json.loads(cache.read_text())
+        if cached.get("key") == json.loads(json.dumps(key)):
+            return cached["anchors"], gamma
+    anchors = compute_anchors(first["env_id"], first["env_kwargs"], first["eval_episodes"], gamma,
+                              first["eval_seed"])
+    write_json(cache, dict(key=key, anchors=anchors))
+    return anchors, gamma
+
+
+def plot_curves(groups: dict[str, list[Run]], anchors: dict[str, Any], out_dir: Path) -> list[str]:
+    """One PNG per metric of :data:`METRICS` (x: env steps) and ``success_rate_wallclock.png``; returns names."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for metric, (title, ylabel) in [*METRICS.items(), ("success_rate_wallclock", ("Success rate", "success rate"))]:
+        column = "success_rate" if metric == "success_rate_wallclock" else metric
+        fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
+        for i, runs in enumerate(groups.values()):
+            steps, values = curve_matrix(runs, column)
+            mean, low, high = bootstrap_band(values)
+            x = steps
+            if metric == "success_rate_wallclock":
+                _, clock = curve_matrix(runs, "train_wall_s")
+                x = np.nanmean(clock, axis=0) / 60.0
+            color = colors[i % len(colors)]
+            ax.plot(x, mean, color=color, lw=1.8, label=f"{runs[0].spec['label']} (n={len(runs)})")
+            ax.fill_between(x, low, high, color=color, alpha=0.2, lw=0)
+        for anchor, values in anchors.items():
+            if column in values and not math.isnan(values[column]):
+                ax.axhline(values[column], color="0.35", lw=1.0, ls=ANCHOR_STYLES.get(anchor, ":"),
+                           label=f"{anchor} policy")
+        ax.set_xlabel("training wall-clock (min)" if metric == "success_rate_wallclock" else "environment steps")
+        ax.set_ylabel(ylabel)
+        ax.set_title(f"{title} on unseen layouts (mean, 95% bootstrap CI)", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+        fig.tight_layout()
+        name = f"{metric}.png"
+        fig.savefig(out_dir / name)
+        plt.close(fig)
+        files.append(name)
+    return files
+
+
+def _fmt(value: float | None, digits: int = 2) -> str:
+    return "n/a" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.{digits}f}"
+
+
+def _cell(stat: dict[str, Any], digits: int = 2) -> str:
+    if stat["mean"] is None:
+        return "n/a"
+    low, high = stat["ci"]
+    return f"{_fmt(stat['mean'], digits)} [{_fmt(low, digits)}, {_fmt(high, digits)}]"
+
+
+def markdown(summary: dict[str, Any], anchors: dict[str, Any], gamma: float, meta: dict[str, Any],
+             figures: list[str], thresholds: tuple[float, ...]) -> str:
+    """``results.md``: setup, final-value table, speed table, anchors, figures."""
+    lines = [f"# Study `{meta['study']}`", ""]
+    lines += [f"Env `{meta['env_id']}` with {meta['env_kwargs']}; evaluation every {meta['eval_freq']} steps on "
+              f"{meta['eval_episodes']} fixed episodes of unseen layouts (`layout_split=\"eval\"`), greedy actions. "
+              f"Final values: the last evaluation of each finished run; mean over seeds with a 95% percentile "
+              f"bootstrap CI over seeds (2,000 resamples) and the interquartile mean (equal to the mean below 4 "
+              f"seeds). Discounted returns use each algorithm's gamma (anchors: gamma = {gamma:g}).", ""]
+    header = ("| Algorithm | seeds | discounted return | IQM | success rate | IQM | flight distance (m) | "
+              "collision rate |")
+    lines += ["## Final values", "", header, "|" + "---|" * 8]
+    for entry in summary.values():
+        f = entry["final"]
+        lines.append(
+            f"| {entry['label']} | {entry['n_finished']}/{entry['n_seeds']} | {_cell(f['discounted_return'])} | "
+            f"{_fmt(f['discounted_return']['iqm'])} | {_cell(f['success_rate'])} | {_fmt(f['success_rate']['iqm'])} | "
+            f"{_cell(f['flight_distance'])} | {_cell(f['collision_rate'])} |")
+    for name, values in anchors.items():
+        lines.append(
+            f"| *{name} policy* | - | {_fmt(values['discounted_return'])} | - | {_fmt(values['success_rate'])} | - | "
+            f"{_fmt(values['flight_distance'])} | {_fmt(values['collision_rate'])} |")
+    lines += ["", "## Speed", ""]
+    head = "| Algorithm | steps | train wall-clock per run (s) |"
+    for t in thresholds:
+        head += f" steps to {100 * t:g}% success | time to {100 * t:g}% (s) |"
+    lines += [head, "|" + "---|" * (3 + 2 * len(thresholds))]
+    for entry in summary.values():
+        row = f"| {entry['label']} | {entry['n_timesteps']} | {_cell(entry['train_wall_s'], 0)} |"
+        for t in thresholds:
+            reach = entry["reach"][f"{t:g}"]
+            count = f" ({reach['n_reached']}/{reach['n_runs']} runs)"
+            if reach["n_reached"]:
+                row += f" {_fmt(reach['steps_mean'], 0)}{count} | {_fmt(reach['train_wall_s_mean'], 0)} |"
+            else:
+                row += f" not reached{count} | - |"
+        lines.append(row)
+    lines += ["", "Steps and times to a success rate are means over the runs that reached it (first evaluation at "
+              "or above it); wall-clock is training time only (evaluation and checkpoints excluded), one torch "
+              "thread per run, two runs in parallel on the machine's cores.", ""]
+    lines += ["## Configs", ""]
+    for entry in summary.values():
+        kwargs = entry["hyperparams"].get("policy_kwargs")
+        lines.append(f"- {entry['label']}: `{entry['algo_class']}({entry['policy']!r})` from {entry['config_source']}"
+                     + (f", policy_kwargs `{kwargs}`" if kwargs else ""))
+    lines += ["", "## Figures", ""] + [f"![{name}]({name})" for name in figures] + [""]
+    return "\n".join(lines)
+
+
+def make_report(
+    out_dir: Path,
+    runs_root: Path | None = None,
+    thresholds: tuple[float, ...] = (0.5, 0.9),
+    anchors: dict[str, Any] | None = None,
+    with_anchors: bool = True,
+) -> dict[str, Any]:
+    """
+    Write ``results.md``, the PNG plots and ``summary.json`` into ``out_dir``.
+
+    :param out_dir: report folder (the study's ``--out``)
+    :param runs_root: the runs (default ``out_dir / "runs"``)
+    :param thresholds: success rates for the speed table
+    :param anchors: anchor values to use instead of computing them (``{policy: {metric: value}}``)
+    :param with_anchors: compute the env's anchors when ``anchors`` is not given
+    :return: the summary
+    """
+    out_dir = Path(out_dir)
+    runs_root = Path(runs_root) if runs_root is not None else out_dir / "runs"
+    if not all(0.0 < t <= 1.0 for t in thresholds):
+        raise ReportError(f"--thresholds must be success rates in (0, 1], got {list(thresholds)}")
+    groups = load_runs(runs_root)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    gamma = float(next(iter(groups.values()))[0].spec["hyperparams"].get("gamma", 0.99))
+    if anchors is None:
+        anchors, gamma = study_anchors(groups, out_dir) if with_anchors else ({}, gamma)
+    summary = summarize(groups, thresholds)
+    figures = plot_curves(groups, anchors, out_dir)
+    first = next(iter(groups.values()))[0].spec
+    meta = {k: first[k] for k in ("study", "env_id", "env_kwargs", "eval_freq", "eval_episodes", "eval_seed")}
+    atomic_write_text(out_dir / "results.md", markdown(summary, anchors, gamma, meta, figures, thresholds))
+    data = dict(meta=meta, anchors=anchors, anchors_gamma=gamma, algorithms=summary, figures=figures)
+    write_json(out_dir / "summary.json", data)
+    return data

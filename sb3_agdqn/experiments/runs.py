@@ -1,0 +1,537 @@
+"""
+Run specs and the resumable runner.
+
+A run folder ``<runs>/<name>/seed_<seed>/`` holds:
+
+- ``spec.json``: the run spec (a rerun with a different spec, other than a longer budget, is refused);
+- ``curve.csv``: one row per evaluation on the unseen layouts (see :data:`CURVE_COLUMNS`);
+- ``checkpoint.json`` and ``checkpoint_<steps>/``: the latest checkpoint (``model.zip``, ``replay_buffer.pkl``);
+- ``final.json``: written last, when the run has its full budget (the "finished" marker), with ``model.zip``.
+
+Every file is written to a temporary name, flushed and ``os.replace``-d, and a checkpoint becomes the one a
+resume uses only when ``checkpoint.json`` (the pointer, written last) names it, so a crash at any moment
+leaves the previous checkpoint usable. A run without ``final.json`` restarts from the checkpoint the pointer
+names: ``load``, ``load_replay_buffer``, ``learn(reset_num_timesteps=False)``; evaluation rows written after
+that checkpoint are dropped (they are redone).
+"""
+
+import csv
+import importlib
+import json
+import math
+import os
+import shutil
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.utils import LinearSchedule
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_agdqn.common.callbacks import evaluate_episodes
+from sb3_agdqn.experiments.envs import make_eval_env, make_train_env, restart_eval_env
+
+ALGORITHM_CLASSES: dict[str, str] = {
+    "AGDQN": "sb3_agdqn.agdqn.agdqn:AGDQN",
+    "DQN": "stable_baselines3:DQN",
+    "RecurrentPPO": "sb3_contrib:RecurrentPPO",
+}
+CURVE_COLUMNS = ("eval_step", "timesteps", "train_wall_s", "wall_s", "discounted_return", "return",
+                 "success_rate", "flight_distance", "collision_rate", "length")
+FINAL_MARKER = "final.json"
+POINTER = "checkpoint.json"
+# Spec fields a rerun may change without starting over: a longer budget extends a run.
+MUTABLE_FIELDS = ("n_timesteps", "checkpoint_freq", "label", "config_source")
+
+
+def algorithm_class(name: str) -> type[BaseAlgorithm]:
+    """
+    The algorithm class of a spec (the run specs' "factory": class, policy alias and keyword arguments).
+
+    :param name: ``AGDQN``, ``DQN`` or ``RecurrentPPO``
+    """
+    if name not in ALGORITHM_CLASSES:
+        raise ValueError(f"unknown algorithm class {name!r}; choose one of {', '.join(ALGORITHM_CLASSES)}")
+    module, _, attribute = ALGORITHM_CLASSES[name].partition(":")
+    return getattr(importlib.import_module(module), attribute)
+
+
+@dataclass
+class RunSpec:
+    """
+    One training run: an algorithm with its config on an env, for one seed.
+
+    :param study: study name
+    :param name: algorithm name within the study (run folder name)
+    :param label: name in plots and tables
+    :param seed: seed of the model and of the training envs
+    :param algo_class: a key of :data:`ALGORITHM_CLASSES`
+    :param policy: policy alias
+    :param hyperparams: the algorithm's keyword arguments (zoo conventions: ``"lin_<x>"`` schedules)
+    :param env_id: gymnasium id
+    :param env_kwargs: its keyword arguments (the evaluation env adds ``layout_split="eval"``)
+    :param n_envs: training envs
+    :param frame_stack: frames stacked by ``VecFrameStack`` (0: none), in training and in evaluation
+    :param n_timesteps: step budget
+    :param eval_freq: env steps between evaluations (one also at step 0)
+    :param eval_episodes: episodes per evaluation
+    :param eval_seed: seed of the first evaluation episode (the same episodes for every run)
+    :param checkpoint_freq: env steps between checkpoints
+    :param config_source: where the hyperparameters came from
+    """
+
+    study: str
+    name: str
+    label: str
+    seed: int
+    algo_class: str
+    policy: str
+    hyperparams: dict[str, Any]
+    env_id: str
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    n_envs: int = 1
+    frame_stack: int = 0
+    n_timesteps: int = 50_000
+    eval_freq: int = 2_500
+    eval_episodes: int = 20
+    eval_seed: int = 0
+    checkpoint_freq: int = 2_500
+    config_source: str = ""
+
+    @property
+    def run_id(self) -> str:
+        """``<name>/seed_<seed>``, the run folder below the runs root."""
+        return f"{self.name}/seed_{self.seed}"
+
+    def to_json(self) -> dict[str, Any]:
+        """The spec as JSON-ready data (classes become ``module.qualname`` strings)."""
+        return json.loads(json.dumps(asdict(self), default=_json_default))
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, type):
+        return f"{value.__module__}.{value.__qualname__}"
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (tuple, set)):
+        return list(value)
+    return repr(value)
+
+
+class RunSpecMismatch(ValueError):
+    """A run folder holds a run with another spec."""
+
+
+class RunLocked(RuntimeError):
+    """Another live process is running this run."""
+
+
+# ----------------------------------------------------------------------------------------- atomic files
+def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+    """
+    Write ``path`` through ``write(tmp_path)`` into a temporary file next to it, flush that to disk, then
+    ``os.replace`` it: readers see the old file or the new one, never a partial one; if ``write`` raises,
+    the old file stays.
+
+    :param path: destination
+    :param write: writes the content to the path it gets (e.g. ``model.save``; the name keeps a suffix, so
+        SB3 adds none)
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        write(tmp)
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """:func:`atomic_write` for text (UTF-8)."""
+    atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Atomically write ``data`` as indented JSON."""
+    atomic_write_text(path, json.dumps(data, indent=2, default=_json_default) + "\n")
+
+
+def read_curve(path: Path) -> list[dict[str, float]]:
+    """The rows of a ``curve.csv`` (floats; NaN for empty cells); ``[]`` if it does not exist."""
+    if not Path(path).is_file():
+        return []
+    with open(path, newline="") as file:
+        return [{k: float(v) if v not in ("", None) else math.nan for k, v in row.items()}
+                for row in csv.DictReader(file)]
+
+
+def write_curve(path: Path, rows: Sequence[dict[str, float]]) -> None:
+    """Atomically write the evaluation rows as CSV (:data:`CURVE_COLUMNS`)."""
+    lines = [",".join(CURVE_COLUMNS)]
+    for row in rows:
+        lines.append(",".join("" if _isnan(row.get(c)) else f"{row[c]:.6g}" for c in CURVE_COLUMNS))
+    atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def _isnan(value: Any) -> bool:
+    return value is None or (isinstance(value, float) and math.isnan(value))
+
+
+# ---------------------------------------------------------------------------------------------- locking
+def _acquire_lock(run_dir: Path) -> Path:
+    lock = run_dir / "lock"
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                pid = int(lock.read_text().strip() or 0)
+            except (OSError, ValueError):
+                pid = 0
+            if pid and _alive(pid):
+                raise RunLocked(f"{run_dir} is being run by process {pid}") from None
+            lock.unlink(missing_ok=True)  # stale: its process died
+            continue
+        with os.fdopen(fd, "w") as file:
+            file.write(str(os.getpid()))
+        return lock
+    raise RunLocked(f"could not lock {run_dir}")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+# ----------------------------------------------------------------------------------------------- runner
+def materialize(hyperparams: dict[str, Any]) -> dict[str, Any]:
+    """Zoo conventions to constructor arguments: ``"lin_<x>"`` -> linear schedule from x to 0, lists -> tuples."""
+    out = dict(hyperparams)
+    for key, value in hyperparams.items():
+        if isinstance(value, str) and value.startswith("lin_"):
+            out[key] = LinearSchedule(float(value[4:]), 0.0, 1.0)
+        elif key == "train_freq" and isinstance(value, list):
+            out[key] = tuple(value)
+    return out
+
+
+def is_finished(run_dir: Path, n_timesteps: int) -> bool:
+    """True when ``final.json`` exists with at least ``n_timesteps`` steps."""
+    marker = Path(run_dir) / FINAL_MARKER
+    if not marker.is_file():
+        return False
+    try:
+        return int(json.loads(marker.read_text())["num_timesteps"]) >= n_timesteps
+    except (ValueError, KeyError, OSError):
+        return False
+
+
+class CurveCallback(BaseCallback):
+    """
+    Evaluates on the unseen layouts every ``eval_freq`` steps (and at the start of a fresh run), writes
+    ``curve.csv`` and checkpoints every ``checkpoint_freq`` steps. Its clocks exclude evaluation and
+    checkpointing from ``train_wall_s``.
+
+    :param run: the run (spec, folder, eval env, rows, clocks)
+    """
+
+    def __init__(self, run: "_Run") -> None:
+        super().__init__(verbose=0)
+        self.run = run
+
+    def _on_training_start(self) -> None:
+        self.run.session_start = time.perf_counter()
+        if not self.run.rows:
+            self.run.evaluate(self.model)
+
+    def _on_step(self) -> bool:
+        run = self.run
+        if self.num_timesteps >= run.next_eval:
+            run.evaluate(self.model)
+        # No checkpoint at the budget itself: the final model and final.json follow right away.
+        if run.next_checkpoint <= self.num_timesteps < run.spec.n_timesteps:
+            run.checkpoint(self.model)
+        return run.stop_after is None or self.num_timesteps < run.stop_after
+
+
+class _Run:
+    """The mutable state of one run while it trains."""
+
+    def __init__(self, spec: RunSpec, run_dir: Path, eval_env: VecEnv, verbose: int) -> None:
+        self.spec, self.dir, self.eval_env, self.verbose = spec, run_dir, eval_env, verbose
+        self.rows: list[dict[str, float]] = []
+        self.train_wall_s = 0.0  # before this session
+        self.wall_s = 0.0
+        self.session_start = time.perf_counter()
+        self.overhead_s = 0.0  # evaluation + checkpoint time of this session
+        self.next_eval = 0
+        self.next_checkpoint = spec.checkpoint_freq
+        self.stop_after: int | None = None
+
+    def clocks(self) -> tuple[float, float]:
+        elapsed = time.perf_counter() - self.session_start
+        return self.train_wall_s + elapsed - self.overhead_s, self.wall_s + elapsed
+
+    def evaluate(self, model: BaseAlgorithm) -> None:
+        start = time.perf_counter()
+        train_wall_s, wall_s = self.clocks()
+        restart_eval_env(self.eval_env)
+        episodes = evaluate_episodes(model, self.eval_env, self.spec.eval_episodes, deterministic=True)
+        t = model.num_timesteps
+        freq = self.spec.eval_freq
+        # The scheduled step this evaluation stands for (curves of all seeds align on it); an evaluation off
+        # the schedule (the final one after an uneven budget) stands for its own step.
+        eval_step = freq * (t // freq) if t >= self.next_eval else t
+        row = dict(
+            eval_step=float(eval_step), timesteps=float(t), train_wall_s=train_wall_s, wall_s=wall_s,
+            discounted_return=_nanmean(episodes["discounted_returns"]), **{"return": _nanmean(episodes["returns"])},
+            success_rate=_nanmean(episodes["success"]), flight_distance=_nanmean(episodes["flight_distance"]),
+            collision_rate=_nanmean(episodes["collision"]), length=_nanmean(episodes["lengths"]),
+        )
+        self.rows.append(row)
+        write_curve(self.dir / "curve.csv", self.rows)
+        self.next_eval = freq * (t // freq + 1)
+        self.overhead_s += time.perf_counter() - start
+        if self.verbose:
+            print(f"[{self.spec.run_id}] step {t}: success {row['success_rate']:.2f}, "
+                  f"discounted return {row['discounted_return']:.2f}, train {train_wall_s:.0f}s", flush=True)
+
+    def checkpoint(self, model: BaseAlgorithm) -> None:
+        start = time.perf_counter()
+        t = model.num_timesteps
+        folder = self.dir / f"checkpoint_{t:09d}"
+        folder.mkdir(exist_ok=True)
+        atomic_write(folder / "model.zip", lambda tmp: model.save(tmp))
+        if isinstance(model, OffPolicyAlgorithm):
+            atomic_write(folder / "replay_buffer.pkl", lambda tmp: model.save_replay_buffer(tmp))
+        self.overhead_s += time.perf_counter() - start  # the clocks below exclude this save
+        train_wall_s, wall_s = self.clocks()
+        write_json(self.dir / POINTER, dict(folder=folder.name, num_timesteps=t, train_wall_s=train_wall_s,
+                                            wall_s=wall_s, replay_buffer=isinstance(model, OffPolicyAlgorithm)))
+        _remove_other_checkpoints(self.dir, keep=folder.name)
+        self.next_checkpoint = self.spec.checkpoint_freq * (t // self.spec.checkpoint_freq + 1)
+
+
+def _nanmean(values: np.ndarray) -> float:
+    values = np.asarray(values, dtype=np.float64)
+    values = values[~np.isnan(values)]
+    return float(values.mean()) if values.size else math.nan
+
+
+def _remove_other_checkpoints(run_dir: Path, keep: str | None) -> None:
+    for folder in run_dir.glob("checkpoint_*"):
+        if folder.is_dir() and folder.name != keep:
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+def check_spec(run_dir: Path, spec: RunSpec, write: bool = False) -> None:
+    """
+    Refuse a run folder that holds a run with another spec (fields other than :data:`MUTABLE_FIELDS`).
+
+    :param run_dir: the run folder
+    :param spec: the spec to run
+    :param write: then write ``spec.json``
+    :raises RunSpecMismatch: naming the fields that differ
+    """
+    path = run_dir / "spec.json"
+    new = spec.to_json()
+    if path.is_file():
+        old = json.loads(path.read_text())
+        changed = sorted(k for k in set(old) | set(new) if k not in MUTABLE_FIELDS and old.get(k) != new.get(k))
+        if changed:
+            details = "; ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in changed)
+            raise RunSpecMismatch(
+                f"{run_dir} holds a run with another spec ({details}); use another --out or delete the folder"
+            )
+    if write:
+        write_json(path, new)
+
+
+def run_one(
+    spec: RunSpec, runs_root: Path, verbose: int = 1, keep_buffer: bool = False, stop_after: int | None = None
+) -> dict[str, Any]:
+    """
+    Train one run to its budget, resuming from its checkpoint; a finished run is not rerun.
+
+    :param spec: the run
+    :param runs_root: runs root folder (the run lives in ``runs_root / spec.run_id``)
+    :param verbose: 1 prints a line per evaluation
+    :param keep_buffer: keep the last checkpoint (with its replay buffer) of a finished run; by default only
+        ``model.zip`` stays (a finished run extended with a longer budget then starts with an empty buffer)
+    :param stop_after: stop (as if killed, no ``final.json``) once this many steps are done: for tests
+    :return: ``run``, ``status`` (``finished`` or ``skipped``), ``num_timesteps``, ``train_wall_s``,
+        ``resumed_from`` (steps of the checkpoint it resumed from, or ``None``)
+    """
+    run_dir = Path(runs_root) / spec.run_id
+    check_spec(run_dir, spec)
+    if is_finished(run_dir, spec.n_timesteps):
+        return dict(run=spec.run_id, status="skipped", num_timesteps=None, train_wall_s=None, resumed_from=None)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    lock = _acquire_lock(run_dir)
+    train_env = eval_env = None
+    try:
+        check_spec(run_dir, spec, write=True)
+        cls = algorithm_class(spec.algo_class)
+        train_env = make_train_env(spec.env_id, spec.env_kwargs, spec.n_envs, spec.seed, spec.frame_stack)
+        eval_env = make_eval_env(spec.env_id, spec.env_kwargs, spec.eval_seed, spec.frame_stack)
+        run = _Run(spec, run_dir, eval_env, verbose)
+        run.stop_after = stop_after
+        model, resumed_from = _load_or_create(cls, spec, run, train_env)
+        if model.num_timesteps < spec.n_timesteps:
+            model.learn(spec.n_timesteps - model.num_timesteps, callback=CurveCallback(run),
+                        reset_num_timesteps=resumed_from is None)
+        else:
+            run.session_start = time.perf_counter()
+        if stop_after is not None and model.num_timesteps < spec.n_timesteps:
+            return dict(run=spec.run_id, status="stopped", num_timesteps=model.num_timesteps,
+                        train_wall_s=run.clocks()[0], resumed_from=resumed_from)
+        if not run.rows or run.rows[-1]["timesteps"] != model.num_timesteps:
+            run.evaluate(model)
+        if keep_buffer:
+            run.checkpoint(model)  # so a longer budget later resumes with the replay buffer
+        train_wall_s, wall_s = run.clocks()
+        atomic_write(run_dir / "model.zip", lambda tmp: model.save(tmp))
+        final = dict(run=spec.run_id, status="finished", num_timesteps=model.num_timesteps,
+                     train_wall_s=train_wall_s, wall_s=wall_s, resumed_from=resumed_from,
+                     final=run.rows[-1], torch_threads=th.get_num_threads(), finished_at=time.time())
+        write_json(run_dir / FINAL_MARKER, final)
+        if not keep_buffer:
+            (run_dir / POINTER).unlink(missing_ok=True)
+            _remove_other_checkpoints(run_dir, keep=None)
+        return final
+    finally:
+        for env in (train_env, eval_env):
+            if env is not None:
+                env.close()
+        lock.unlink(missing_ok=True)
+
+
+def _load_or_create(
+    cls: type[BaseAlgorithm], spec: RunSpec, run: _Run, train_env: VecEnv
+) -> tuple[BaseAlgorithm, int | None]:
+    run_dir = run.dir
+    pointer_path = run_dir / POINTER
+    source: Path | None = None
+    buffer: Path | None = None
+    pointer: dict[str, Any] = {}
+    if pointer_path.is_file():
+        pointer = json.loads(pointer_path.read_text())
+        source = run_dir / pointer["folder"] / "model.zip"
+        buffer = run_dir / pointer["folder"] / "replay_buffer.pkl"
+        _remove_other_checkpoints(run_dir, keep=pointer["folder"])  # half-written newer ones
+    elif (run_dir / FINAL_MARKER).is_file() and (run_dir / "model.zip").is_file():
+        pointer = json.loads((run_dir / FINAL_MARKER).read_text())  # extending a finished run
+        source = run_dir / "model.zip"
+    else:
+        _remove_other_checkpoints(run_dir, keep=None)
+    if source is None:
+        (run_dir / "curve.csv").unlink(missing_ok=True)
+        model = cls(spec.policy, train_env, seed=spec.seed, device="cpu", verbose=0,
+                    **materialize(spec.hyperparams))
+        return model, None
+    model = cls.load(source, env=train_env, device="cpu")
+    if isinstance(model, OffPolicyAlgorithm):
+        if buffer is not None and buffer.is_file():
+            model.load_replay_buffer(buffer)
+        else:
+            print(f"[{spec.run_id}] no replay buffer kept: continuing with an empty one", flush=True)
+    done = int(model.num_timesteps)
+    train_env.seed(spec.seed + done)  # new episodes after a resume, not a replay of the first ones
+    run.rows = [row for row in read_curve(run_dir / "curve.csv") if row["timesteps"] <= done]
+    write_curve(run_dir / "curve.csv", run.rows)
+    run.train_wall_s = float(pointer.get("train_wall_s", 0.0))
+    run.wall_s = float(pointer.get("wall_s", 0.0))
+    freq = spec.eval_freq
+    run.next_eval = freq * (int(run.rows[-1]["timesteps"]) // freq + 1) if run.rows else 0
+    run.next_checkpoint = spec.checkpoint_freq * (done // spec.checkpoint_freq + 1)
+    (run_dir / FINAL_MARKER).unlink(missing_ok=True)
+    return model, done
+
+
+def _worker(spec: RunSpec, runs_root: str, verbose: int, keep_buffer: bool) -> dict[str, Any]:
+    th.set_num_threads(1)  # two runs share two cores
+    start = time.perf_counter()
+    try:
+        return run_one(spec, Path(runs_root), verbose=verbose, keep_buffer=keep_buffer)
+    except RunLocked as error:
+        return dict(run=spec.run_id, status="locked", error=str(error))
+    except Exception as error:  # one failed run must not stop the study
+        run_dir = Path(runs_root) / spec.run_id
+        run_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(run_dir / "error.txt", traceback.format_exc())
+        return dict(run=spec.run_id, status="failed", error=f"{type(error).__name__}: {error}",
+                    seconds=time.perf_counter() - start)
+
+
+GITIGNORE = (
+    "# written by sb3_agdqn.experiments: keep curves and json, not models\ncheckpoint_*/\nmodel.zip\nlock\n.*.tmp-*\n"
+)
+
+
+def run_study(
+    specs: Sequence[RunSpec], runs_root: Path, workers: int = 1, verbose: int = 1, keep_buffer: bool = False
+) -> list[dict[str, Any]]:
+    """
+    Run every spec (finished runs are skipped, the others resume), ``workers`` at a time in separate
+    processes (each with one torch thread); with ``workers=1`` in this process.
+
+    :param specs: the runs
+    :param runs_root: runs root folder
+    :param workers: parallel processes (at most the number of CPU cores)
+    :param verbose: 1 prints progress
+    :param keep_buffer: see :func:`run_one`
+    :return: one result dict per spec (``status``: finished, skipped, failed, locked)
+    """
+    cores = os.cpu_count() or 1
+    if not 1 <= workers <= cores:
+        raise ValueError(f"--workers must be in [1, {cores}] (CPU cores of this machine), got {workers}")
+    runs_root = Path(runs_root)
+    runs_root.mkdir(parents=True, exist_ok=True)
+    if not (runs_root / ".gitignore").exists():
+        atomic_write_text(runs_root / ".gitignore", GITIGNORE)
+    results: list[dict[str, Any]] = []
+    todo = []
+    for spec in specs:
+        check_spec(runs_root / spec.run_id, spec)  # refuse a changed study before training anything
+        if is_finished(runs_root / spec.run_id, spec.n_timesteps):
+            results.append(dict(run=spec.run_id, status="skipped"))
+            if verbose:
+                print(f"skip {spec.run_id} (finished)", flush=True)
+        else:
+            todo.append(spec)
+    if workers == 1:
+        for spec in todo:
+            results.append(_report(_worker(spec, str(runs_root), verbose, keep_buffer), verbose))
+        return results
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        futures = [pool.submit(_worker, spec, str(runs_root), verbose, keep_buffer) for spec in todo]
+        for future in as_completed(futures):
+            results.append(_report(future.result(), verbose))
+    return results
+
+
+def _report(result: dict[str, Any], verbose: int) -> dict[str, Any]:
+    if verbose:
+        detail = result.get("error") or f"{result.get('num_timesteps')} steps, {result.get('train_wall_s', 0):.0f}s"
+        print(f"{result['status']} {result['run']}: {detail}", flush=True)
+    return result

@@ -1,0 +1,457 @@
+"""
+The predefined studies (the paper's Figs. 5-10) as lists of run specs.
+
+Config values come from one place: the zoo YAML files ``zoo_configs/<key>.yml``, entry of the study's env id
+(``UAVObstacleAvoidanceSmall-v0``), read with the zoo's conventions (``policy``, ``policy_kwargs`` string,
+``n_timesteps``, ``env_kwargs``, ``n_envs``, ``frame_stack``). Only where a file or entry is missing does
+:data:`FALLBACK_CONFIGS` below apply (each run's ``spec.json`` records which source it used).
+
+- ``comparison`` (Fig. 5): AG-DQN, DARQN, DRQN and Double DQN (all :class:`sb3_agdqn.AGDQN`, each from its own
+  zoo file), plus the two peers a user would pick instead, unchanged from their libraries: SB3's
+  ``DQN("CnnPolicy")`` on 4 stacked frames (``dqn``) and sb3-contrib's ``RecurrentPPO("CnnLstmPolicy")``
+  (``ppo_lstm``). The ``dqn`` peer takes Double DQN's hyperparameters where SB3's DQN has them (same tuning
+  effort), unless ``zoo_configs/dqn.yml`` has an entry for the env.
+- ``glimpses`` (Table 2, Figs. 6-8, 10): AG-DQN with the six glimpse settings scaled to the image, keeping
+  the coverages 8 / 32 / 48 % (:func:`glimpse_settings`).
+- ``extensions`` (Fig. 9): AG-DQN alone, with dueling, PER, noisy nets, C51, each alone, and all together.
+"""
+
+import copy
+import inspect
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+from sb3_agdqn.experiments.envs import import_env_packages
+from sb3_agdqn.experiments.runs import ALGORITHM_CLASSES, RunSpec, algorithm_class
+
+DEFAULT_ENV_ID = "UAVObstacleAvoidanceSmall-v0"
+PAPER_IMAGE_SIZE = 227
+# Table 2: (glimpse side, number of glimpses) of settings 1-6 at 227x227 (coverage 8 / 32 / 48 %).
+PAPER_GLIMPSES = ((16, 16), (16, 64), (16, 96), (32, 4), (32, 16), (32, 24))
+REPO_CONFIG_DIR = Path(__file__).resolve().parents[2] / "zoo_configs"
+
+# Keys of a zoo entry that are not constructor arguments of the algorithm.
+ZOO_ONLY_KEYS = ("n_timesteps", "policy", "env_kwargs", "n_envs", "frame_stack", "env_wrapper", "callback",
+                 "normalize", "vec_env_wrapper", "eval_env_kwargs")
+
+# ------------------------------------------------------------------------------------------------------
+# FALLBACK DEFAULTS - used only where zoo_configs/<key>.yml has no entry for the env id.
+# Table 1 of the paper where it fits a 2-core CPU (gamma 0.999, buffer 32,768, batch 32, Adam/AMSGrad lr 1e-4,
+# epsilon 0.99 -> 0.01); exploration decays linearly over 30% of a CPU-sized budget instead of per episode
+# at rate 0.0005 (which needs the paper's 10,000 episodes to get near its final epsilon).
+_AGDQN_SHARED: dict[str, Any] = dict(
+    n_timesteps=50_000,
+    env_kwargs=dict(image_size=64),
+    learning_rate=1e-4,
+    buffer_size=32_768,
+    learning_starts=1_000,
+    batch_size=32,
+    gamma=0.999,
+    train_freq=4,
+    gradient_steps=1,
+    target_update_interval=1_000,
+    exploration_fraction=0.3,
+    exploration_initial_eps=0.99,
+    exploration_final_eps=0.01,
+    sequence_length=8,
+    burn_in=0,
+)
+FALLBACK_CONFIGS: dict[str, dict[str, Any]] = {
+    "agdqn": {**_AGDQN_SHARED, "policy": "AGDQNPolicy",
+              "policy_kwargs": "dict(n_glimpses=16, glimpse_size=9, optimizer_kwargs=dict(amsgrad=True))"},
+    "darqn": {**_AGDQN_SHARED, "policy": "DARQNPolicy", "policy_kwargs": "dict(optimizer_kwargs=dict(amsgrad=True))"},
+    "drqn": {**_AGDQN_SHARED, "policy": "DRQNPolicy", "policy_kwargs": "dict(optimizer_kwargs=dict(amsgrad=True))"},
+    "ddqn": {**_AGDQN_SHARED, "policy": "CnnPolicy", "sequence_length": 1,
+             "policy_kwargs": "dict(optimizer_kwargs=dict(amsgrad=True))"},
+    # sb3-contrib's RecurrentPPO defaults except rollout size and epochs (rl-zoo's Atari-style ppo_lstm values)
+    # and gamma (the study's, so the discounted returns compare).
+    "ppo_lstm": dict(n_timesteps=50_000, env_kwargs=dict(image_size=64), policy="CnnLstmPolicy", n_envs=4,
+                     n_steps=128, batch_size=128, n_epochs=4, learning_rate=2.5e-4, ent_coef=0.01,
+                     clip_range=0.1, vf_coef=0.5, gamma=0.999),
+}
+# END OF FALLBACK DEFAULTS
+# ------------------------------------------------------------------------------------------------------
+
+# Baselines without their own YAML entry take AG-DQN's (the same small-image config) with these changes
+# (the AG-DQN-only policy_kwargs dropped). Double DQN is feed-forward: one-step "sequences", no burn-in.
+DERIVED_FROM_AGDQN: dict[str, dict[str, Any]] = {
+    "darqn": dict(policy="DARQNPolicy"),
+    "drqn": dict(policy="DRQNPolicy"),
+    "ddqn": dict(policy="CnnPolicy", sequence_length=1, burn_in=0),
+}
+GLIMPSE_ONLY_KWARGS = ("n_glimpses", "glimpse_size", "glimpse_kwargs")
+
+PER_KWARGS = dict(alpha=0.6, beta=0.4, beta_increment=1e-4, min_priority=1e-3)  # Table 1
+C51_KWARGS = dict(n_atoms=51, v_min=-40.0, v_max=40.0)  # UAV returns lie in about [-39, 32]
+
+
+@dataclass(frozen=True)
+class StudyEntry:
+    """
+    One algorithm of a study.
+
+    :param name: the name used by ``--algos`` and for the run folders
+    :param label: the name in plots and tables
+    :param config_key: zoo config file (``zoo_configs/<config_key>.yml``) the hyperparameters come from
+    :param algo_class: ``AGDQN``, ``DQN`` or ``RecurrentPPO``
+    :param overrides: hyperparameters set on top of the config (``policy_kwargs`` merged key by key)
+    :param glimpses: the Table 2 setting (1-6) of a glimpse study entry
+    """
+
+    name: str
+    label: str
+    config_key: str
+    algo_class: str = "AGDQN"
+    overrides: dict[str, Any] = field(default_factory=dict)
+    glimpses: int | None = None
+
+
+def _glimpse_entries() -> list[StudyEntry]:
+    return [StudyEntry(f"setting{i}", f"#{i}", "agdqn", glimpses=i) for i in range(1, len(PAPER_GLIMPSES) + 1)]
+
+
+STUDIES: dict[str, list[StudyEntry]] = {
+    "comparison": [
+        StudyEntry("agdqn", "AG-DQN", "agdqn"),
+        StudyEntry("darqn", "DARQN", "darqn"),
+        StudyEntry("drqn", "DRQN", "drqn"),
+        StudyEntry("ddqn", "Double DQN", "ddqn"),
+        StudyEntry("dqn", "DQN, 4 frames (SB3)", "dqn", algo_class="DQN"),
+        StudyEntry("ppo_lstm", "RecurrentPPO (sb3-contrib)", "ppo_lstm", algo_class="RecurrentPPO"),
+    ],
+    "glimpses": _glimpse_entries(),
+    "extensions": [
+        StudyEntry("agdqn", "AG-DQN", "agdqn"),
+        StudyEntry("dueling", "AG-DQN + dueling", "agdqn", overrides={"policy_kwargs": {"dueling": True}}),
+        StudyEntry("per", "AG-DQN + PER", "agdqn",
+                   overrides={"prioritized_replay": True, "replay_buffer_kwargs": PER_KWARGS}),
+        StudyEntry("noisy", "AG-DQN + noisy", "agdqn", overrides={"policy_kwargs": {"noisy": True}}),
+        StudyEntry("c51", "AG-DQN + C51", "agdqn", overrides={"policy_kwargs": C51_KWARGS}),
+        StudyEntry("all", "AG-DQN + all four", "agdqn", overrides={
+            "prioritized_replay": True, "replay_buffer_kwargs": PER_KWARGS,
+            "policy_kwargs": {"dueling": True, "noisy": True, **C51_KWARGS}}),
+    ],
+}
+
+
+class StudyError(ValueError):
+    """Bad study input (unknown study or algorithm, bad override); the CLI prints it without a traceback."""
+
+
+# ------------------------------------------------------------------------------------------------ glimpses
+def glimpse_settings(image_size: int) -> list[dict[str, Any]]:
+    """
+    Table 2 scaled to an ``image_size`` square image: the glimpse side scales with the image
+    (``round(g * image_size / 227)``, at least 2) and the number of glimpses keeps the paper's coverage
+    ``K g^2 / 227^2`` (``K' = round(coverage * image_size^2 / g'^2)``, at least 1); at 227 px this is Table 2.
+
+    :param image_size: side of the (square) image
+    :return: per setting ``setting``, ``glimpse_size``, ``n_glimpses``, ``coverage`` (actual) and
+        ``paper_coverage``
+    """
+    out = []
+    for setting, (paper_size, paper_n) in enumerate(PAPER_GLIMPSES, start=1):
+        coverage = paper_n * paper_size**2 / PAPER_IMAGE_SIZE**2
+        size = scaled_glimpse_size(paper_size, PAPER_IMAGE_SIZE, image_size)
+        n = max(1, round(coverage * image_size**2 / size**2))
+        out.append(dict(setting=setting, glimpse_size=size, n_glimpses=n,
+                        coverage=n * size**2 / image_size**2, paper_coverage=coverage))
+    return out
+
+
+def scaled_glimpse_size(glimpse_size: int, from_image: int, to_image: int) -> int:
+    """A glimpse side rescaled with the image (rounded, at least 2 pixels, at most the image)."""
+    return int(min(to_image, max(2, round(glimpse_size * to_image / from_image))))
+
+
+# ------------------------------------------------------------------------------------------------- configs
+def _zoo_helpers() -> tuple[Any, Any]:
+    """The zoo module's YAML loader and ``policy_kwargs`` evaluator (same conventions), or local ones."""
+    try:
+        from sb3_agdqn.zoo import eval_policy_kwargs, load_config
+
+        return load_config, eval_policy_kwargs
+    except ImportError:  # pragma: no cover - the zoo module is optional here
+        import numpy as np
+        import torch as th
+        import yaml
+        from torch import nn
+
+        def load(path: Path) -> dict[str, Any]:
+            with open(path) as file:
+                return yaml.safe_load(file) or {}
+
+        def evaluate(text: str) -> dict[str, Any]:
+            return dict(eval(text, {"nn": nn, "th": th, "np": np}))  # configs are code, as in rl_zoo3
+
+        return load, evaluate
+
+
+def load_entry(config_key: str, env_id: str, config_dir: Path | None = None) -> tuple[dict[str, Any], str]:
+    """
+    The hyperparameters of ``config_key`` for ``env_id``: the zoo YAML entry, else the fallback defaults.
+
+    :param config_key: ``agdqn``, ``darqn``, ``drqn``, ``ddqn``, ``dqn`` or ``ppo_lstm``
+    :param env_id: the env id (entry of the YAML file)
+    :param config_dir: folder of the YAML files (default: the repository's ``zoo_configs/``)
+    :return: the entry (``policy_kwargs`` evaluated to a dict) and where it came from
+    """
+    load, evaluate = _zoo_helpers()
+    path = (config_dir or REPO_CONFIG_DIR) / f"{config_key}.yml"
+    entry: dict[str, Any] | None = None
+    source = ""
+    if path.is_file():
+        entries = load(path) or {}
+        if env_id in entries:
+            entry, source = copy.deepcopy(dict(entries[env_id])), f"{path.name}:{env_id}"
+    if entry is None:
+        if config_key == "dqn":
+            return _dqn_from_ddqn(env_id, config_dir)
+        if config_key in DERIVED_FROM_AGDQN:
+            derived = _from_agdqn(config_key, env_id, config_dir)
+            if derived is not None:
+                return derived
+        if config_key not in FALLBACK_CONFIGS:
+            raise StudyError(f"no config for {config_key!r}: {path} has no entry {env_id!r} and there is no fallback")
+        entry, source = copy.deepcopy(FALLBACK_CONFIGS[config_key]), f"FALLBACK_CONFIGS[{config_key!r}] (studies.py)"
+    if isinstance(entry.get("policy_kwargs"), str):
+        entry["policy_kwargs"] = evaluate(entry["policy_kwargs"])
+    return entry, source
+
+
+def _from_agdqn(config_key: str, env_id: str, config_dir: Path | None) -> tuple[dict[str, Any], str] | None:
+    """A baseline's config from AG-DQN's YAML entry (same hyperparameters, its own policy), if there is one."""
+    path = (config_dir or REPO_CONFIG_DIR) / "agdqn.yml"
+    if not path.is_file():
+        return None
+    load, _ = _zoo_helpers()
+    if env_id not in (load(path) or {}):
+        return None
+    entry, source = load_entry("agdqn", env_id, config_dir)
+    kwargs = {k: v for k, v in (entry.get("policy_kwargs") or {}).items() if k not in GLIMPSE_ONLY_KWARGS}
+    entry["policy_kwargs"] = kwargs
+    entry.update(DERIVED_FROM_AGDQN[config_key])
+    return entry, f"{source} with {DERIVED_FROM_AGDQN[config_key]} ({config_key}.yml has no entry)"
+
+
+def _dqn_from_ddqn(env_id: str, config_dir: Path | None) -> tuple[dict[str, Any], str]:
+    """SB3 DQN on 4 stacked frames with Double DQN's hyperparameters wherever SB3's DQN has the argument."""
+    from stable_baselines3 import DQN
+
+    ddqn, source = load_entry("ddqn", env_id, config_dir)
+    accepted = set(inspect.signature(DQN.__init__).parameters)
+    entry = {k: v for k, v in ddqn.items() if k in accepted or k in ("n_timesteps", "env_kwargs", "n_envs")}
+    entry.pop("policy_kwargs", None)  # AGDQN's policy options; SB3's CnnPolicy keeps its own defaults
+    optimizer_kwargs = (ddqn.get("policy_kwargs") or {}).get("optimizer_kwargs")
+    if optimizer_kwargs:
+        entry["policy_kwargs"] = {"optimizer_kwargs": optimizer_kwargs}
+    if ddqn.get("exploration_decay") == "exponential":
+        # SB3's DQN only has the linear schedule: decay over the fraction the zoo entry gives, else 30 %.
+        entry.setdefault("exploration_fraction", 0.3)
+    entry.update(policy="CnnPolicy", frame_stack=4)
+    return entry, f"{source} (DQN arguments only) + frame_stack=4"
+
+
+def _merge(config: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(config)
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = {**out[key], **value}
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _default_image_size(env_id: str, env_kwargs: dict[str, Any]) -> int | None:
+    if "image_size" in env_kwargs:
+        return int(env_kwargs["image_size"])
+    import_env_packages()
+    try:
+        size = gym.spec(env_id).kwargs.get("image_size")
+    except gym.error.Error:
+        return None
+    return None if size is None else int(size)
+
+
+def parse_set(values: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """
+    ``--set`` overrides: ``key=value`` (every algorithm that has ``key``) or ``name.key=value`` (one
+    algorithm of the study); values are YAML (``1000``, ``true``, ``[64, 64]``, ``{dueling: true}``).
+
+    :return: ``{name or "*": {key: value}}``
+    """
+    import yaml
+
+    out: dict[str, dict[str, Any]] = {}
+    for item in values:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise StudyError(f"--set expects key=value or algo.key=value, got {item!r}")
+        target, _, key = key.rpartition(".")
+        out.setdefault(target or "*", {})[key] = yaml.safe_load(text)
+    return out
+
+
+def build_specs(
+    study: str,
+    algos: Sequence[str] | None = None,
+    seeds: Sequence[int] = (0, 1, 2),
+    steps: int | None = None,
+    eval_freq: int | None = None,
+    eval_episodes: int = 20,
+    image_size: int | None = None,
+    env_id: str = DEFAULT_ENV_ID,
+    checkpoint_freq: int | None = None,
+    overrides: dict[str, dict[str, Any]] | None = None,
+    eval_seed: int = 0,
+    config_dir: Path | None = None,
+) -> list[RunSpec]:
+    """
+    The run specs of a study, seed-major (all algorithms of seed 0 first), so an interrupted study has
+    balanced seeds.
+
+    :param study: a key of :data:`STUDIES`
+    :param algos: a subset of the study's names (default: all)
+    :param seeds: seeds
+    :param steps: step budget of every run (default: the ``n_timesteps`` of the study's first entry, AG-DQN,
+        for all runs)
+    :param eval_freq: env steps between evaluations (default: the budget / 20)
+    :param eval_episodes: evaluation episodes on unseen layouts
+    :param image_size: image side override (glimpse sides rescale with it, keeping K and the coverage)
+    :param env_id: the env id (and YAML entry)
+    :param checkpoint_freq: env steps between checkpoints (default: :func:`default_checkpoint_freq`)
+    :param overrides: hyperparameter overrides, as :func:`parse_set` returns them
+    :param eval_seed: seed of the first evaluation episode
+    :param config_dir: folder of the zoo YAML files
+    """
+    if study not in STUDIES:
+        raise StudyError(f"unknown study {study!r}; choose one of {', '.join(STUDIES)}")
+    entries = {entry.name: entry for entry in STUDIES[study]}
+    chosen = list(entries) if not algos else list(algos)
+    unknown = [name for name in chosen if name not in entries]
+    if unknown:
+        raise StudyError(f"unknown algorithm(s) {unknown} for study {study!r}; choose from {', '.join(entries)}")
+    if not seeds:
+        raise StudyError("give at least one seed")
+    if steps is not None and steps < 1:
+        raise StudyError(f"--steps must be >= 1, got {steps}")
+    if eval_episodes < 1:
+        raise StudyError(f"--eval-episodes must be >= 1, got {eval_episodes}")
+    overrides = overrides or {}
+    unknown = sorted(set(overrides) - {"*"} - set(chosen))
+    if unknown:
+        raise StudyError(f"--set names algorithm(s) {unknown} not in this run; choose from {', '.join(chosen)}")
+    if steps is None:
+        # One budget for the whole study (the same step budget for every algorithm): the reference entry's (the
+        # study's first, AG-DQN), not each config's own n_timesteps.
+        reference = _resolve(STUDIES[study][0], env_id, image_size, None, overrides, config_dir)
+        steps = reference[3]
+    resolved = {name: _resolve(entries[name], env_id, image_size, steps, overrides, config_dir) for name in chosen}
+    specs = []
+    for seed in seeds:
+        for name in chosen:
+            config, source, run_env, n_timesteps = copy.deepcopy(resolved[name])
+            freq = eval_freq if eval_freq is not None else max(1, n_timesteps // 20)
+            if freq < 1:
+                raise StudyError(f"--eval-freq must be >= 1, got {freq}")
+            specs.append(RunSpec(
+                study=study, name=name, label=_label(entries[name], config), seed=int(seed),
+                algo_class=entries[name].algo_class, policy=config.pop("policy"),
+                hyperparams=config, env_id=env_id, env_kwargs=run_env["env_kwargs"],
+                n_envs=run_env["n_envs"], frame_stack=run_env["frame_stack"], n_timesteps=n_timesteps,
+                eval_freq=freq, eval_episodes=eval_episodes, eval_seed=eval_seed,
+                checkpoint_freq=checkpoint_freq or default_checkpoint_freq(n_timesteps, freq), config_source=source,
+            ))
+    return specs
+
+
+def default_checkpoint_freq(n_timesteps: int, eval_freq: int) -> int:
+    """
+    About 4 checkpoints per run, at evaluation steps: a checkpoint holds the whole replay buffer (0.4 GB for
+    AGDQN's 32,768 frames at 64 px, 3.2 GB for SB3 DQN's stacked obs and next obs), so one per evaluation costs
+    more than it saves; a killed run loses at most a quarter of its budget.
+    """
+    return eval_freq * max(1, math.ceil(n_timesteps / (4 * eval_freq)))
+
+
+def _label(entry: StudyEntry, config: dict[str, Any]) -> str:
+    if entry.glimpses is None:
+        return entry.label
+    kwargs = config.get("policy_kwargs", {})
+    return f"{entry.label}: {kwargs['n_glimpses']} x {kwargs['glimpse_size']}px"
+
+
+def _resolve(
+    entry: StudyEntry,
+    env_id: str,
+    image_size: int | None,
+    steps: int | None,
+    overrides: dict[str, dict[str, Any]],
+    config_dir: Path | None,
+) -> tuple[dict[str, Any], str, dict[str, Any], int]:
+    config, source = load_entry(entry.config_key, env_id, config_dir)
+    config.setdefault("policy", _default_policy(entry))
+    env_kwargs = dict(config.pop("env_kwargs", None) or {})
+    base_size = _default_image_size(env_id, env_kwargs)
+    if image_size is not None:
+        env_kwargs["image_size"] = int(image_size)
+    size = _default_image_size(env_id, env_kwargs)
+    policy_kwargs = dict(config.get("policy_kwargs") or {})
+    if entry.glimpses is not None:
+        if size is None:
+            raise StudyError(f"the glimpses study needs an image env with a known image_size, not {env_id!r}")
+        setting = glimpse_settings(size)[entry.glimpses - 1]
+        policy_kwargs.update(n_glimpses=setting["n_glimpses"], glimpse_size=setting["glimpse_size"])
+    elif "glimpse_size" in policy_kwargs and base_size and size and base_size != size:
+        # The config's glimpses were sized for its image: keep K and the coverage on the new image.
+        policy_kwargs["glimpse_size"] = scaled_glimpse_size(int(policy_kwargs["glimpse_size"]), base_size, size)
+    if policy_kwargs:
+        config["policy_kwargs"] = policy_kwargs
+    config = _merge(config, entry.overrides)
+    accepted = set(inspect.signature(algorithm_class(entry.algo_class).__init__).parameters)
+    for target in ("*", entry.name):
+        extra = overrides.get(target, {})
+        if target == "*":
+            extra = {k: v for k, v in extra.items() if k in accepted or k in ZOO_ONLY_KEYS}
+        bad = sorted(set(extra) - accepted - set(ZOO_ONLY_KEYS))
+        if bad:
+            raise StudyError(f"--set {entry.name}.{bad[0]}: {entry.algo_class} has no argument {bad[0]!r}")
+        config = _merge(config, extra)
+    n_timesteps = int(steps if steps is not None else config.get("n_timesteps", 50_000))
+    if config.get("normalize"):
+        raise StudyError(f"{source}: `normalize` (VecNormalize) is not supported by the experiments")
+    run_env = dict(env_kwargs=env_kwargs, n_envs=int(config.get("n_envs", 1)),
+                   frame_stack=int(config.get("frame_stack", 0) or 0))
+    for key in ZOO_ONLY_KEYS:
+        if key != "policy":
+            config.pop(key, None)
+    return config, source, run_env, n_timesteps
+
+
+def _default_policy(entry: StudyEntry) -> str:
+    return {"AGDQN": "AGDQNPolicy", "DQN": "CnnPolicy", "RecurrentPPO": "CnnLstmPolicy"}[entry.algo_class]
+
+
+def describe(study: str, image_size: int | None = None, env_id: str = DEFAULT_ENV_ID) -> str:
+    """A one-line-per-algorithm description of a study (``list`` command)."""
+    if study not in STUDIES:
+        raise StudyError(f"unknown study {study!r}; choose one of {', '.join(STUDIES)}")
+    lines = [f"{study}:"]
+    for spec in build_specs(study, seeds=[0], image_size=image_size, env_id=env_id):
+        extra = ""
+        kwargs = spec.hyperparams.get("policy_kwargs") or {}
+        if "n_glimpses" in kwargs:
+            size = _default_image_size(spec.env_id, spec.env_kwargs) or 1
+            cover = kwargs["n_glimpses"] * kwargs["glimpse_size"] ** 2 / max(1, size) ** 2
+            extra = f", {kwargs['n_glimpses']} glimpses of {kwargs['glimpse_size']}px = {100 * cover:.1f}% coverage"
+        lines.append(f"  {spec.name:<9} {spec.label:<28} {spec.algo_class}({spec.policy!r}), "
+                     f"{spec.n_timesteps} steps{extra}  [{spec.config_source}]")
+    return "\n".join(lines)
+
+
+assert set(ALGORITHM_CLASSES) >= {e.algo_class for entries in STUDIES.values() for e in entries}

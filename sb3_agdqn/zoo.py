@@ -1,0 +1,457 @@
+"""
+RL Baselines3 Zoo entry point for AGDQN::
+
+    python -m sb3_agdqn.zoo train    --algo agdqn --env UAVObstacleAvoidanceSmall-v0 -P
+    python -m sb3_agdqn.zoo enjoy    --algo agdqn --env UAVObstacleAvoidanceSmall-v0 -f logs/ --no-render
+    python -m sb3_agdqn.zoo optimize --algo agdqn --env CartPoleNoVelocity-v1 -n 20000 --n-trials 10
+
+``train`` / ``enjoy`` are rl_zoo3's own (``rl_zoo3.train.train``, ``rl_zoo3.enjoy.enjoy``) with all their
+flags (``-conf``, ``-n``, ``-f``, ``--seed``, ``--eval-freq``, ``--env-kwargs``, ``-params``, ``-tb``, ``-P``,
+...); ``optimize`` is ``train -optimize`` with Optuna samplers for the keys below. Before handing over, this
+module:
+
+- registers the algorithm keys ``agdqn``, ``darqn``, ``drqn``, ``ddqn`` in ``rl_zoo3.utils.ALGOS`` (all the
+  :class:`~sb3_agdqn.AGDQN` class; the YAML's ``policy:`` picks the alias, each key has a default policy and
+  its own config file ``zoo_configs/<key>.yml``, used when ``-conf`` is not given);
+- imports ``uav_env`` and :mod:`sb3_agdqn.common.wrappers` so their env ids exist;
+- works around the zoo's quirks: ``--algo`` choices are fixed when the parser is built (so keys are
+  registered first); ``policy_kwargs`` strings are evaluated with ``nn``, ``th``, ``np``, ``sb3_agdqn`` and
+  ``stable_baselines3`` in scope (the zoo itself offers only what its module imported); ``enjoy`` shrinks
+  the replay buffer only for the algorithms it knows (here the loaded model gets the smallest buffer one
+  sequence needs); ``enjoy`` imports ``requests`` only to download from the Hugging Face hub (not needed
+  for local folders); ``-tb`` needs ``tensorboard``; the evaluation callback of ``--eval-freq`` also logs the
+  paper's metrics (:class:`~sb3_agdqn.common.callbacks.EpisodeEvalCallback`);
+- turns bad input into a clear error: an unknown ``--algo``, a config without the env, a policy alias
+  that does not exist.
+
+Config files: ``zoo_configs/`` at the repository root (found relative to this package, which works for
+the editable install the README uses); a ``sb3_agdqn/zoo_configs/`` folder (package data) is looked up
+too, so the files can be shipped inside the wheel later.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import importlib
+import importlib.util
+import json
+import sys
+import types
+import zipfile
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+import yaml
+from stable_baselines3.common.logger import make_output_format
+from stable_baselines3.common.utils import configure_logger
+from torch import nn
+
+import sb3_agdqn
+import sb3_agdqn.common.wrappers
+from sb3_agdqn.agdqn.agdqn import AGDQN
+from sb3_agdqn.common.callbacks import EpisodeEvalCallback, EpisodeMetricsCallback
+
+# Algorithm key -> default policy alias (used when the YAML entry has no ``policy:``).
+ALGO_DEFAULT_POLICY: dict[str, str] = {
+    "agdqn": "AGDQNPolicy",
+    "darqn": "DARQNPolicy",
+    "drqn": "DRQNPolicy",
+    "ddqn": "CnnPolicy",
+}
+ALGO_KEYS = tuple(ALGO_DEFAULT_POLICY)
+COMMANDS = ("train", "enjoy", "optimize")
+ENV_PACKAGES = ("uav_env",)
+
+_PACKAGE_DIR = Path(__file__).resolve().parent
+CONFIG_DIRS = (_PACKAGE_DIR.parent / "zoo_configs", _PACKAGE_DIR / "zoo_configs")
+
+_env_import_errors: dict[str, str] = {}
+
+
+class ZooConfigError(ValueError):
+    """Bad zoo input (algorithm key, config file, env entry, policy alias); ``main`` prints it without a traceback."""
+
+
+# ----------------------------------------------------------------------------------------------- configs
+def default_config(algo: str) -> Path:
+    """
+    The config file of an algorithm key: ``zoo_configs/<algo>.yml`` of the repository (or of the package).
+
+    :param algo: one of :data:`ALGO_KEYS`
+    """
+    if algo not in ALGO_DEFAULT_POLICY:
+        raise ZooConfigError(f"no default config for --algo {algo!r}; keys of sb3_agdqn: {', '.join(ALGO_KEYS)}")
+    for folder in CONFIG_DIRS:
+        path = folder / f"{algo}.yml"
+        if path.is_file():
+            return path
+    raise ZooConfigError(f"{algo}.yml not found in {', '.join(map(str, CONFIG_DIRS))}; pass -conf <file.yml>")
+
+
+def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
+    """
+    A zoo YAML file: ``{env_id: {hyperparameter: value}}``.
+
+    :param path: the ``.yml`` file
+    """
+    with open(path) as file:
+        config = yaml.safe_load(file)
+    if not isinstance(config, dict):
+        raise ZooConfigError(f"{path} is not a zoo config (a mapping of env ids to hyperparameters)")
+    return config
+
+
+def policy_kwargs_namespace() -> dict[str, Any]:
+    """Names a ``policy_kwargs`` string may use (rl_zoo3 itself only guarantees ``nn`` and ``th``)."""
+    import stable_baselines3
+
+    return {"nn": nn, "th": th, "torch": th, "np": np, "sb3_agdqn": sb3_agdqn, "stable_baselines3": stable_baselines3}
+
+
+def eval_policy_kwargs(text: str) -> dict[str, Any]:
+    """
+    Evaluate a ``policy_kwargs`` string of a config, e.g. ``"dict(optimizer_kwargs=dict(amsgrad=True))"``.
+
+    :param text: a Python expression giving a dict
+    """
+    namespace = policy_kwargs_namespace()
+    try:
+        value = eval(text, namespace)  # same trust model as rl_zoo3: configs are code
+    except Exception as error:
+        raise ZooConfigError(
+            f"policy_kwargs {text!r} could not be evaluated ({type(error).__name__}: {error}); "
+            f"names in scope: {', '.join(sorted(namespace))}"
+        ) from error
+    if not isinstance(value, dict):
+        raise ZooConfigError(f"policy_kwargs {text!r} must evaluate to a dict, got {type(value).__name__}")
+    return value
+
+
+def check_policy(policy: Any, algo: str) -> None:
+    """
+    Reject a policy alias AGDQN does not have.
+
+    :param policy: the YAML's ``policy`` (an alias, a dotted class path or a class)
+    :param algo: the algorithm key
+    """
+    if isinstance(policy, str) and "." not in policy and policy not in AGDQN.policy_aliases:
+        raise ZooConfigError(
+            f"unknown policy {policy!r} for --algo {algo}; allowed: {', '.join(AGDQN.policy_aliases)} "
+            "(or a dotted path to a policy class)"
+        )
+
+
+# ------------------------------------------------------------------------------------------ registration
+def import_env_packages() -> None:
+    """Import the env packages so their ids are registered (a missing one is reported when its id is asked for)."""
+    for name in ENV_PACKAGES:
+        try:
+            module = importlib.import_module(name)
+        except ImportError as error:
+            _env_import_errors[name] = f"{type(error).__name__}: {error}"
+            continue
+        if getattr(module, "__file__", None) is None:
+            # An editable install made before the package had its __init__.py maps it as a namespace package:
+            # the import succeeds but registers nothing.
+            _env_import_errors[name] = (
+                f"{name} was imported as a namespace package, so its __init__.py (which registers the ids) did "
+                "not run; a stale editable install? Re-run `pip install -e .` or run from the repository root"
+            )
+
+
+def _make_sampler(recurrent: bool) -> Callable[..., dict[str, Any]]:
+    def sample(trial: Any, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
+        params: dict[str, Any] = {
+            "one_minus_gamma": trial.suggest_float("one_minus_gamma", 1e-4, 0.05, log=True),
+            "learning_rate": trial.suggest_float("learning_rate", 1e-5, 1e-3, log=True),
+            "batch_size_pow": trial.suggest_int("batch_size_pow", 4, 6),
+            "train_freq": trial.suggest_categorical("train_freq", [1, 2, 4, 8]),
+            "target_update_interval": trial.suggest_int("target_update_interval", 100, 5000, log=True),
+            "exploration_final_eps": trial.suggest_float("exploration_final_eps", 0.0, 0.1),
+            "exploration_decay_rate": trial.suggest_float("exploration_decay_rate", 1e-4, 1e-2, log=True),
+        }
+        if recurrent:
+            params["sequence_length"] = trial.suggest_categorical("sequence_length", [4, 8, 16])
+            params["burn_in"] = trial.suggest_categorical("burn_in", [0, 2, 4])
+        return convert_sampled_params(params)
+
+    return sample
+
+
+def convert_sampled_params(params: dict[str, Any]) -> dict[str, Any]:
+    """
+    Optuna's sampled values -> AGDQN keyword arguments (rl_zoo3's ``HYPERPARAMS_CONVERTER`` contract).
+
+    Exploration is the paper's exponential decay per episode; ``policy_kwargs`` are left to the config.
+
+    :param params: the sampled parameters
+    """
+    hyperparams = dict(params)
+    hyperparams["gamma"] = 1.0 - hyperparams.pop("one_minus_gamma")
+    hyperparams["batch_size"] = 2 ** int(hyperparams.pop("batch_size_pow"))
+    hyperparams["exploration_decay"] = "exponential"
+    return hyperparams
+
+
+def register() -> None:
+    """Register the algorithm keys, samplers and env ids with rl_zoo3 and patch its quirks (idempotent)."""
+    import rl_zoo3.exp_manager
+    import rl_zoo3.hyperparams_opt
+    import rl_zoo3.utils
+
+    import_env_packages()
+    for key in ALGO_KEYS:
+        rl_zoo3.utils.ALGOS[key] = AGDQN
+        rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER[key] = _make_sampler(recurrent=key != "ddqn")
+        rl_zoo3.hyperparams_opt.HYPERPARAMS_CONVERTER[key] = convert_sampled_params
+    # create_callbacks() builds the --eval-freq callback from this module-level name.
+    rl_zoo3.exp_manager.EvalCallback = EpisodeEvalCallback  # type: ignore[misc]
+
+
+def _experiment_manager_class() -> type:
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    class AGDQNExperimentManager(ExperimentManager):
+        """rl_zoo3's ExperimentManager with per-key default configs, clear config errors and richer policy_kwargs."""
+
+        def __init__(self, args: argparse.Namespace, algo: str, env_id: str, *rest: Any, **kwargs: Any) -> None:
+            if kwargs.get("config") is None and algo in ALGO_DEFAULT_POLICY:
+                kwargs["config"] = str(default_config(algo))
+            super().__init__(args, algo, env_id, *rest, **kwargs)
+
+        def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
+            if self.config.endswith((".yml", ".yaml")):
+                if not Path(self.config).is_file():
+                    raise ZooConfigError(f"config file {self.config} not found")
+                entries = load_config(self.config)
+                env_id = self.env_name.gym_id
+                if env_id not in entries and "default" not in entries and not self._is_atari:
+                    raise ZooConfigError(
+                        f"{self.config} has no entry for {env_id}; its env ids: {', '.join(map(str, entries))}"
+                    )
+                entry = entries.get(env_id, entries.get("default")) or {}
+                if self.env_kwargs and isinstance(entry.get("env_kwargs"), dict):
+                    # rl_zoo3 replaces the config's env_kwargs by --env-kwargs; merge them instead, and save
+                    # the merged dict in args.yml, which is what enjoy reads back.
+                    self.env_kwargs = {**entry["env_kwargs"], **self.env_kwargs}
+                    self.args.env_kwargs = self.env_kwargs
+            hyperparams, saved = super().read_hyperparameters()
+            # An extension of the zoo format: `eval_env_kwargs` in the YAML (e.g. unseen layouts), updating
+            # env_kwargs for the --eval-freq env; --eval-env-kwargs on the command line still wins.
+            config_eval_kwargs = hyperparams.pop("eval_env_kwargs", None) or {}
+            if not isinstance(config_eval_kwargs, dict):
+                raise ZooConfigError(f"eval_env_kwargs in {self.config} must be a mapping, got {config_eval_kwargs!r}")
+            if self._eval_env_kwargs_args is None:
+                # rl_zoo3 builds the eval env with the --env-kwargs dict only, so env_kwargs given in the
+                # config alone (e.g. image_size) would be missing there: the eval env gets the same ones.
+                train_kwargs = hyperparams.get("env_kwargs")
+                base = train_kwargs if isinstance(train_kwargs, dict) else self.env_kwargs
+                self.eval_env_kwargs = {**base, **config_eval_kwargs}
+            if self.algo in ALGO_DEFAULT_POLICY:
+                if "policy" not in hyperparams:
+                    hyperparams["policy"] = saved["policy"] = ALGO_DEFAULT_POLICY[self.algo]
+                check_policy(hyperparams["policy"], self.algo)
+            return hyperparams, saved
+
+        def setup_experiment(self) -> Any:
+            result = super().setup_experiment()
+            if result is not None and self.algo in ALGO_DEFAULT_POLICY:
+                model = result[0]
+                # rl_zoo3 logs to stdout (and TensorBoard with -tb) only: add a progress.csv in the run folder,
+                # keeping SB3's own TensorBoard run naming.
+                logger = configure_logger(model.verbose, model.tensorboard_log, "AGDQN", reset_num_timesteps=True)
+                logger.output_formats.append(make_output_format("csv", self.save_path))
+                model.set_logger(logger)
+                for callback in self.callbacks:
+                    if isinstance(callback, EpisodeMetricsCallback) and callback.csv_path is None:
+                        callback.csv_path = str(Path(self.save_path) / "episodes.csv")
+            return result
+
+        def _preprocess_hyperparams(self, hyperparams: dict[str, Any]) -> Any:
+            if isinstance(hyperparams.get("policy_kwargs"), str):
+                hyperparams["policy_kwargs"] = eval_policy_kwargs(hyperparams["policy_kwargs"])
+            return super()._preprocess_hyperparams(hyperparams)
+
+    return AGDQNExperimentManager
+
+
+class _SmallBufferLoader:
+    """Stands for AGDQN in ``rl_zoo3.enjoy``: loads with the smallest replay buffer one sequence needs."""
+
+    def __init__(self, algorithm_class: type[AGDQN]) -> None:
+        self.algorithm_class = algorithm_class
+
+    @staticmethod
+    def minimal_buffer_size(path: str | Path) -> int:
+        """``n_envs * (burn_in + sequence_length + 1)`` from the zip's saved data."""
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data").decode())
+        n_envs = int(data.get("n_envs") or 1)
+        sequence_length = int(data.get("sequence_length") or 8)
+        burn_in = int(data.get("burn_in") or 0)
+        return n_envs * (burn_in + sequence_length + 1)
+
+    def load(self, path: str | Path, **kwargs: Any) -> AGDQN:
+        kwargs["buffer_size"] = self.minimal_buffer_size(path)
+        return self.algorithm_class.load(path, **kwargs)
+
+
+def _stub_hub_download() -> None:
+    """rl_zoo3.enjoy imports ``requests`` (via load_from_hub) only to download agents; stub it when missing."""
+    if importlib.util.find_spec("requests") is not None or "rl_zoo3.load_from_hub" in sys.modules:
+        return
+    stub = types.ModuleType("rl_zoo3.load_from_hub")
+
+    def download_from_hub(*args: Any, **kwargs: Any) -> None:
+        raise ImportError("downloading agents from the Hugging Face hub needs `requests` (pip install requests)")
+
+    stub.download_from_hub = download_from_hub  # type: ignore[attr-defined]
+    sys.modules["rl_zoo3.load_from_hub"] = stub
+
+
+# ------------------------------------------------------------------------------------------- commands
+def _option(argv: Sequence[str], *names: str) -> str | None:
+    """The value of an option (``--algo x`` or ``--algo=x``; the last one wins, as in argparse)."""
+    value = None
+    for index, item in enumerate(argv):
+        for name in names:
+            if item == name and index + 1 < len(argv):
+                value = argv[index + 1]
+            elif item.startswith(name + "="):
+                value = item.split("=", 1)[1]
+    return value
+
+
+def _check_algo(argv: list[str]) -> list[str]:
+    from rl_zoo3.utils import ALGOS
+
+    algo = _option(argv, "--algo")
+    if algo is None:
+        return [*argv, "--algo", "agdqn"]  # rl_zoo3 would default to ppo
+    if algo not in ALGOS:
+        others = sorted(set(ALGOS) - set(ALGO_KEYS))
+        raise ZooConfigError(
+            f"unknown --algo {algo!r}; sb3_agdqn keys: {', '.join(ALGO_KEYS)} (rl_zoo3's own: {', '.join(others)})"
+        )
+    return argv
+
+
+def _check_env(argv: list[str], default: str) -> None:
+    import gymnasium as gym
+
+    env_id = _option(argv, "--env") or default
+    if env_id not in gym.envs.registry and _env_import_errors:
+        problems = "; ".join(f"import {name} failed ({message})" for name, message in _env_import_errors.items())
+        raise ZooConfigError(f"env {env_id!r} is not registered; {problems}")
+
+
+def _check_tensorboard(argv: list[str]) -> None:
+    if _option(argv, "-tb", "--tensorboard-log") and importlib.util.find_spec("tensorboard") is None:
+        raise ZooConfigError("-tb/--tensorboard-log needs tensorboard (pip install tensorboard)")
+
+
+def _needs_no_render(argv: list[str]) -> bool:
+    """True when the env cannot render to a window (uav_env has only rgb_array): enjoy must not ask for 'human'."""
+    import gymnasium as gym
+
+    if "--no-render" in argv:
+        return False
+    env_id = _option(argv, "--env") or "CartPole-v1"
+    if env_id not in gym.envs.registry:
+        return False
+    env = gym.make(env_id)
+    try:
+        return "human" not in env.metadata.get("render_modes", [])
+    finally:
+        env.close()
+
+
+@contextlib.contextmanager
+def _argv(argv: list[str]) -> Iterator[None]:
+    saved = sys.argv
+    sys.argv = argv
+    try:
+        yield
+    finally:
+        sys.argv = saved
+
+
+def train(argv: list[str]) -> None:
+    """
+    ``rl_zoo3.train`` with the sb3_agdqn keys (``optimize`` passes ``-optimize``).
+
+    :param argv: rl_zoo3.train's arguments
+    """
+    import rl_zoo3.train
+
+    argv = _check_algo(argv)
+    _check_env(argv, "CartPole-v1")
+    _check_tensorboard(argv)
+    rl_zoo3.train.ExperimentManager = _experiment_manager_class()  # type: ignore[misc]
+    with _argv(["python -m sb3_agdqn.zoo train", *argv]):
+        rl_zoo3.train.train()
+
+
+def enjoy(argv: list[str]) -> None:
+    """
+    ``rl_zoo3.enjoy`` with the sb3_agdqn keys and a minimal replay buffer on load.
+
+    :param argv: rl_zoo3.enjoy's arguments
+    """
+    _stub_hub_download()
+    import rl_zoo3.enjoy
+    from rl_zoo3.utils import ALGOS
+
+    argv = _check_algo(argv)
+    _check_env(argv, "CartPole-v1")
+    if _needs_no_render(argv):
+        print("The env has no 'human' render mode: running enjoy with --no-render")
+        argv = [*argv, "--no-render"]
+    # enjoy only sets buffer_size=1 for the off-policy algorithms it lists; a private table avoids it.
+    rl_zoo3.enjoy.ALGOS = {**ALGOS, **{key: _SmallBufferLoader(AGDQN) for key in ALGO_KEYS}}  # type: ignore[dict-item]
+    with _argv(["python -m sb3_agdqn.zoo enjoy", *argv]):
+        rl_zoo3.enjoy.enjoy()
+
+
+USAGE = f"""usage: python -m sb3_agdqn.zoo {{{",".join(COMMANDS)}}} [rl_zoo3 options]
+
+  train     rl_zoo3.train  (e.g. --algo agdqn --env UAVObstacleAvoidanceSmall-v0 -P)
+  enjoy     rl_zoo3.enjoy  (e.g. --algo agdqn --env UAVObstacleAvoidanceSmall-v0 -f logs/ --no-render)
+  optimize  rl_zoo3.train -optimize (Optuna; e.g. --n-trials 10 -n 20000)
+
+Algorithm keys: {", ".join(f"{key} ({policy})" for key, policy in ALGO_DEFAULT_POLICY.items())}.
+Configs: zoo_configs/<key>.yml unless -conf is given. `<command> -h` lists rl_zoo3's options."""
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """
+    Command-line entry: ``python -m sb3_agdqn.zoo train|enjoy|optimize ...``.
+
+    :param argv: arguments without the program name (default: ``sys.argv[1:]``)
+    """
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help"):
+        print(USAGE)
+        return
+    command, rest = args[0], args[1:]
+    if command not in COMMANDS:
+        print(USAGE, file=sys.stderr)
+        raise SystemExit(f"error: unknown command {command!r}; choose one of {', '.join(COMMANDS)}")
+    try:
+        register()
+        if command == "train":
+            train(rest)
+        elif command == "enjoy":
+            enjoy(rest)
+        else:
+            train([*rest, "-optimize"])
+    except ZooConfigError as error:
+        raise SystemExit(f"error: {error}") from None
+
+
+if __name__ == "__main__":
+    main()

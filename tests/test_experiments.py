@@ -1,0 +1,225 @@
+"""The experiment tool: specs, resumable runner, report, statistics, CLI errors (tiny UAV runs, 36 px)."""
+
+import itertools
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("uav_env")
+
+from sb3_agdqn.experiments import build_specs, glimpse_settings, iqm, run_one, run_study, stratified_bootstrap_ci
+from sb3_agdqn.experiments.__main__ import main
+from sb3_agdqn.experiments.runs import RunSpecMismatch, atomic_write, read_curve
+from sb3_agdqn.experiments.stats import bootstrap_band
+from sb3_agdqn.experiments.studies import StudyError, parse_set
+
+TINY = {"*": dict(learning_starts=150, buffer_size=400, batch_size=4, target_update_interval=100)}
+
+
+def tiny_specs(algos, seeds=(0, 1), steps=200, eval_freq=100, **kwargs):
+    kwargs.setdefault("overrides", TINY)
+    return build_specs("comparison", algos=algos, seeds=seeds, steps=steps, eval_freq=eval_freq,
+                       eval_episodes=2, image_size=36, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def tiny_study(tmp_path_factory):
+    root = tmp_path_factory.mktemp("study")
+    specs = tiny_specs(["ddqn", "drqn"])
+    results = run_study(specs, root / "runs", workers=2, verbose=0)
+    return root, specs, results
+
+
+# ----------------------------------------------------------------------------------------------- stats
+def test_iqm_hand_values():
+    assert iqm([1, 2, 3, 4]) == 2.5  # cuts one from each end
+    assert iqm(np.arange(1, 9)) == 4.5  # cuts two: mean of 3, 4, 5, 6
+    assert iqm([0, 0, 0, 100]) == 0.0
+    assert iqm([1, 2, 9]) == 4.0  # fewer than 4 values: the plain mean
+    assert math.isnan(iqm([]))
+
+
+def test_bootstrap_ci_hand_values():
+    assert stratified_bootstrap_ci([3.0]) == (3.0, 3.0)
+    assert stratified_bootstrap_ci([2.0, 2.0, 2.0]) == (2.0, 2.0)
+    # Means of resamples of [0, 1]: 0 (p=1/4), 0.5 (1/2), 1 (1/4): the 2.5% / 97.5% percentiles are 0 and 1.
+    assert stratified_bootstrap_ci([0.0, 1.0], n_resamples=10_000) == (0.0, 1.0)
+    # [0, 0, 1]: P(mean = 1) = 1/27 > 2.5%, P(mean = 0) = 8/27.
+    assert stratified_bootstrap_ci([0.0, 0.0, 1.0], n_resamples=10_000) == (0.0, 1.0)
+    # 60% interval of [0, 0, 1]: the 20% / 80% percentiles of the resampled means, whose cumulative
+    # probabilities are 8/27 (0), 20/27 (1/3), 26/27 (2/3), 1 (1): so 0 and 2/3.
+    low, high = stratified_bootstrap_ci([0.0, 0.0, 1.0], n_resamples=20_000, confidence=0.6)
+    assert low == pytest.approx(0.0) and high == pytest.approx(2 / 3)
+    # Stratified: each task (column) resamples its own runs, so a constant task keeps its value.
+    scores = np.array([[0.0, 5.0], [1.0, 5.0]])
+    low, high = stratified_bootstrap_ci(scores, statistic=lambda s: float(s[:, 1].mean()))
+    assert (low, high) == (5.0, 5.0)
+    assert stratified_bootstrap_ci([1.0, 2.0, 7.0], seed=3) == stratified_bootstrap_ci([1.0, 2.0, 7.0], seed=3)
+    with pytest.raises(ValueError, match="confidence"):
+        stratified_bootstrap_ci([1.0], confidence=1.5)
+
+
+def test_bootstrap_band_skips_missing_seeds():
+    curves = np.array([[0.0, 1.0, 2.0], [2.0, 3.0, np.nan]])
+    mean, low, high = bootstrap_band(curves)
+    np.testing.assert_allclose(mean, [1.0, 2.0, 2.0])
+    assert low[0] == 0.0 and high[0] == 2.0
+    assert low[2] == high[2] == 2.0
+
+
+# ----------------------------------------------------------------------------------------------- specs
+def test_glimpse_settings_scale_table_2():
+    paper = glimpse_settings(227)
+    assert [(s["glimpse_size"], s["n_glimpses"]) for s in paper] == [
+        (16, 16), (16, 64), (16, 96), (32, 4), (32, 16), (32, 24)]
+    for size in (36, 48, 64):
+        for setting, ref in zip(glimpse_settings(size), paper):
+            assert setting["coverage"] == pytest.approx(ref["coverage"], abs=0.012)
+    small = glimpse_settings(64)
+    assert [(s["glimpse_size"], s["n_glimpses"]) for s in small[3:]] == [(9, 4), (9, 16), (9, 24)]
+
+
+def test_studies_build_their_specs():
+    for study, count in (("comparison", 6), ("glimpses", 6), ("extensions", 6)):
+        specs = build_specs(study, seeds=[0, 1])
+        assert len(specs) == 2 * count
+        assert [s.seed for s in specs[:count]] == [0] * count  # seed-major
+    comparison = {s.name: s for s in build_specs("comparison", seeds=[0])}
+    assert comparison["dqn"].algo_class == "DQN" and comparison["dqn"].frame_stack == 4
+    assert comparison["ppo_lstm"].policy == "CnnLstmPolicy"
+    assert {comparison[n].policy for n in ("agdqn", "darqn", "drqn", "ddqn")} == {
+        "AGDQNPolicy", "DARQNPolicy", "DRQNPolicy", "CnnPolicy"}
+    # The DQN peer shares Double DQN's hyperparameters.
+    for key in ("learning_rate", "buffer_size", "batch_size", "gamma", "target_update_interval"):
+        assert comparison["dqn"].hyperparams[key] == comparison["ddqn"].hyperparams[key]
+    ext = {s.name: s for s in build_specs("extensions", seeds=[0])}
+    assert ext["dueling"].hyperparams["policy_kwargs"]["dueling"] is True
+    assert ext["per"].hyperparams["prioritized_replay"] is True
+    assert ext["all"].hyperparams["policy_kwargs"]["n_atoms"] == 51
+    # An image-size override rescales the config's glimpses, keeping K (so about the coverage).
+    base = comparison["agdqn"]
+    small = build_specs("comparison", algos=["agdqn"], seeds=[0], image_size=36)[0]
+    assert small.env_kwargs["image_size"] == 36
+    base_kwargs, small_kwargs = base.hyperparams["policy_kwargs"], small.hyperparams["policy_kwargs"]
+    assert small_kwargs["n_glimpses"] == base_kwargs["n_glimpses"]
+    base_size = base.env_kwargs.get("image_size", 64)
+    assert small_kwargs["glimpse_size"] == round(base_kwargs["glimpse_size"] * 36 / base_size)
+
+
+def test_bad_arguments_give_clear_errors(capsys, tmp_path):
+    with pytest.raises(StudyError, match="unknown study 'nope'; choose one of comparison, glimpses, extensions"):
+        build_specs("nope")
+    with pytest.raises(StudyError, match=r"unknown algorithm\(s\) \['ppo'\] .*choose from agdqn, darqn"):
+        build_specs("comparison", algos=["ppo"])
+    with pytest.raises(StudyError, match="has no argument 'bogus'"):
+        build_specs("comparison", algos=["ddqn"], overrides=parse_set(["ddqn.bogus=1"]))
+    with pytest.raises(StudyError, match="key=value"):
+        parse_set(["learning_starts"])
+    assert main(["compare", "--study", "comparison", "--algos", "nope", "--out", str(tmp_path)]) == 2
+    assert "unknown algorithm(s) ['nope']" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["compare", "--study", "fig5"])
+    assert "unknown study 'fig5'" in capsys.readouterr().err
+    assert main(["report", "--out", str(tmp_path)]) == 2
+    assert "no runs" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------- runner
+def test_tiny_study_writes_curves_and_skips_finished_runs(tiny_study):
+    root, specs, results = tiny_study
+    assert sorted(r["status"] for r in results) == ["finished"] * 4
+    for spec in specs:
+        run_dir = root / "runs" / spec.run_id
+        rows = read_curve(run_dir / "curve.csv")
+        assert [r["eval_step"] for r in rows] == [0, 100, 200]
+        assert all(0 <= r["success_rate"] <= 1 and r["flight_distance"] >= 0 for r in rows)
+        assert all(not math.isnan(r["discounted_return"]) for r in rows)
+        assert json.loads((run_dir / "final.json").read_text())["num_timesteps"] == 200
+        assert not list(run_dir.glob("checkpoint_*"))  # replay buffers of finished runs are dropped
+    mtimes = {p: p.stat().st_mtime_ns for p in (root / "runs").glob("*/seed_*/curve.csv")}
+    again = run_study(specs, root / "runs", workers=1, verbose=0)
+    assert [r["status"] for r in again] == ["skipped"] * 4
+    assert mtimes == {p: p.stat().st_mtime_ns for p in mtimes}
+
+
+def test_killed_run_resumes_from_its_checkpoint(tmp_path):
+    spec = tiny_specs(["ddqn"], seeds=[0], eval_freq=50, checkpoint_freq=100)[0]
+    run_dir = tmp_path / spec.run_id
+    stopped = run_one(spec, tmp_path, verbose=0, keep_buffer=True, stop_after=150)  # "killed" at 150
+    assert stopped["status"] == "stopped" and not (run_dir / "final.json").exists()
+    pointer = json.loads((run_dir / "checkpoint.json").read_text())
+    assert pointer["num_timesteps"] == 100
+    assert (run_dir / pointer["folder"] / "replay_buffer.pkl").is_file()
+    assert [r["timesteps"] for r in read_curve(run_dir / "curve.csv")] == [0, 50, 100, 150]
+
+    done = run_one(spec, tmp_path, verbose=0, keep_buffer=True)
+    assert done["resumed_from"] == 100 and done["num_timesteps"] == 200
+    rows = read_curve(run_dir / "curve.csv")
+    assert [r["timesteps"] for r in rows] == [0, 50, 100, 150, 200]  # 150 redone after the checkpoint
+    assert all(a["train_wall_s"] <= b["train_wall_s"] for a, b in itertools.pairwise(rows))
+
+    # Final marker deleted, longer budget: continues from the saved 200 steps, not from 0.
+    (run_dir / "final.json").unlink()
+    longer = tiny_specs(["ddqn"], seeds=[0], steps=300, eval_freq=50, checkpoint_freq=100)[0]
+    extended = run_one(longer, tmp_path, verbose=0)
+    assert extended["resumed_from"] == 200 and extended["num_timesteps"] == 300
+    assert [r["timesteps"] for r in read_curve(run_dir / "curve.csv")] == [0, 50, 100, 150, 200, 250, 300]
+
+    # The same folder with another evaluation is refused.
+    other = tiny_specs(["ddqn"], seeds=[0], steps=300, eval_freq=60)[0]
+    with pytest.raises(RunSpecMismatch, match="eval_freq: 50 -> 60"):
+        run_one(other, tmp_path, verbose=0)
+
+
+def test_atomic_write_keeps_the_old_file_when_the_writer_crashes(tmp_path):
+    path = tmp_path / "model.zip"
+    atomic_write(path, lambda tmp: tmp.write_bytes(b"old"))
+
+    def crash(tmp: Path) -> None:
+        tmp.write_bytes(b"half")
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        atomic_write(path, crash)
+    assert path.read_bytes() == b"old"
+    assert os.listdir(tmp_path) == ["model.zip"]  # no temporary file left
+
+
+def test_peers_frame_stack_and_recurrent_ppo_evaluate(tmp_path):
+    overrides = {"*": dict(learning_starts=50, buffer_size=300, batch_size=16),
+                 "ppo_lstm": dict(n_envs=1, n_steps=32, batch_size=32, n_epochs=1)}
+    specs = tiny_specs(["dqn", "ppo_lstm"], seeds=[0], steps=64, eval_freq=32, overrides=overrides)
+    for spec in specs:
+        result = run_one(spec, tmp_path, verbose=0)
+        assert result["status"] == "finished"
+        rows = read_curve(tmp_path / spec.run_id / "curve.csv")
+        assert [r["eval_step"] for r in rows] == [0, 32, 64]
+
+
+# ---------------------------------------------------------------------------------------------- report
+def test_report_writes_plots_table_and_summary(tiny_study):
+    root, _, _ = tiny_study
+    assert main(["report", "--out", str(root)]) == 0
+    text = (root / "results.md").read_text()
+    for expected in ("| Double DQN | 2/2 |", "| DRQN | 2/2 |", "*random policy*", "*forward policy*",
+                     "*optimal policy*", "steps to 50% success", "![success_rate.png](success_rate.png)"):
+        assert expected in text
+    for name in ("discounted_return.png", "success_rate.png", "flight_distance.png", "success_rate_wallclock.png"):
+        assert (root / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    summary = json.loads((root / "summary.json").read_text())
+    ddqn = summary["algorithms"]["ddqn"]
+    per_seed = ddqn["final"]["success_rate"]["per_seed"]
+    assert len(per_seed) == 2 and ddqn["final"]["success_rate"]["mean"] == pytest.approx(np.mean(per_seed))
+    low, high = ddqn["final"]["discounted_return"]["ci"]
+    assert low <= ddqn["final"]["discounted_return"]["mean"] <= high
+    assert summary["anchors"]["optimal"]["success_rate"] == 1.0
+    # Anchors from a file instead of the env.
+    anchors = tmp = root / "anchors_in.json"
+    tmp.write_text(json.dumps({"random": {"discounted_return": -5.0, "return": -5.0, "success_rate": 0.0,
+                                          "flight_distance": 1.0, "collision_rate": 1.0}}))
+    assert main(["report", "--out", str(root), "--anchors", str(anchors), "--thresholds", "0.5"]) == 0
+    assert "*forward policy*" not in (root / "results.md").read_text()

@@ -1,0 +1,350 @@
+"""The UAV obstacle-avoidance environment (the paper's POMDP on a pybullet indoor course)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from uav_env.camera import Scene, top_down_map
+from uav_env.course import (
+    DEFAULT_KIND_WEIGHTS,
+    FORWARD,
+    KINDS,
+    SPLIT_SIZE,
+    SPLITS,
+    Course,
+    Difficulty,
+    Flight,
+    Layout,
+    Solution,
+    generate_layout,
+    layout_seed,
+    sample_appearance,
+    solve,
+)
+
+MIN_IMAGE_SIZE = 16
+MAX_IMAGE_SIZE = 1024
+MAX_OBSTACLES = 64
+
+DEFAULTS: dict[str, Any] = dict(
+    image_size=227,
+    n_obstacles=Difficulty().n_obstacles,
+    obstacle_size=Difficulty().obstacle_size,
+    obstacle_kinds=None,
+    randomize_appearance=True,
+    camera_noise=0.0,
+    layout_split="train",
+    reward_finish=10.0,
+    reward_collision=-20.0,
+    reward_forward=2.0,
+    reward_sideways=-1.0,
+    dynamic_obstacles=0,
+    dynamic_speed=Difficulty().dynamic_speed,
+    course_length=12,
+    course_width=8.0,
+    max_steps=20,
+    drone_radius=0.3,
+    fov=90.0,
+)
+
+
+def _pair(name: str, value: Any, lo: float, hi: float, allowed: str) -> tuple[float, float]:
+    try:
+        a, b = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a (min, max) pair with {allowed}, got {value!r}") from None
+    if not (lo <= a <= b <= hi) or not (math.isfinite(a) and math.isfinite(b)):
+        raise ValueError(f"{name} must be a (min, max) pair with {allowed}, got {value!r}")
+    return a, b
+
+
+def _int(name: str, value: Any, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
+        raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
+    return int(value)
+
+
+def _float(name: str, value: Any, lo: float, hi: float, strict_lo: bool = False) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number in [{lo}, {hi}], got {value!r}") from None
+    if not math.isfinite(v) or v > hi or v < lo or (strict_lo and v == lo):
+        bracket = "(" if strict_lo else "["
+        raise ValueError(f"{name} must be a number in {bracket}{lo}, {hi}], got {value!r}")
+    return v
+
+
+def parse_image_size(value: Any) -> tuple[int, int]:
+    """``int`` or ``(H, W)`` -> ``(H, W)``; raises ``ValueError`` naming ``image_size``."""
+    allowed = f"an int or an (H, W) pair of ints, each in [{MIN_IMAGE_SIZE}, {MAX_IMAGE_SIZE}]"
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        hw = (int(value), int(value))
+    elif isinstance(value, (tuple, list)) and len(value) == 2 and all(
+        isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in value
+    ):
+        hw = (int(value[0]), int(value[1]))
+    else:
+        raise ValueError(f"image_size must be {allowed}, got {value!r}")
+    if not all(MIN_IMAGE_SIZE <= v <= MAX_IMAGE_SIZE for v in hw):
+        raise ValueError(f"image_size must be {allowed}, got {value!r}")
+    return hw
+
+
+class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
+    """Fly a drone through an indoor course of obstacles to the finish line, seeing only its camera.
+
+    Actions ``Discrete(3)``: 0 left, 1 right, 2 forward, each a 1 m move at fixed altitude and yaw,
+    swept for collisions over the whole move. Reward per step (exactly one case): ``reward_finish`` on
+    crossing the finish line, ``reward_collision`` on any collision, else ``reward_forward`` or
+    ``reward_sideways``. Collision and finish are ``terminated``; the step limit (registered
+    ``max_episode_steps``) is ``truncated``, applied by gymnasium's ``TimeLimit``.
+
+    :param image_size: camera image size, an int or ``(H, W)``, each in [16, 1024] (default 227).
+    :param n_obstacles: obstacles per layout, in [0, 64] (default 14).
+    :param obstacle_size: (min, max) obstacle side/diameter in metres, within [0.1, 3.0] (default (0.3, 1.0)).
+    :param obstacle_kinds: ``None`` (all kinds, default weights), a list of kind names, or a dict
+        name -> weight; kinds: pillar, column, panel, hanging, crate.
+    :param randomize_appearance: draw lighting and colours per episode from the appearance table
+        (``False``: the table's defaults).
+    :param camera_noise: the paper's P_cam, in [0, 1]: each frame gets a brightness gain ~ N(1, s) and
+        additive per-pixel Gaussian noise of std ``s * 255`` (s = camera_noise; 0 = off, the default).
+    :param layout_split: ``"train"`` or ``"eval"``: disjoint layout seed ranges (train [0, 2**31),
+        eval [2**31, 2**32)), so an eval layout is never a train layout.
+    :param reward_finish: reward on reaching the finish (default +10).
+    :param reward_collision: reward on collision (default -20).
+    :param reward_forward: reward of a forward step (default +2).
+    :param reward_sideways: reward of a left/right step (default -1).
+    :param dynamic_obstacles: how many obstacles move laterally between steps (default 0).
+    :param dynamic_speed: (min, max) lateral speed of moving obstacles in m/step, within [0, 1].
+    :param course_length: metres from start to finish line, an int in [2, 40] (default 12).
+    :param course_width: metres between the side walls, in [3, 20] (default 8).
+    :param max_steps: step budget every generated layout is solvable in (default 20; match the time limit).
+    :param drone_radius: horizontal radius of the drone in metres, in (0, 0.49] (default 0.3).
+    :param fov: horizontal field of view of the camera in degrees, in [30, 150] (default 90).
+    :param render_mode: ``None`` or ``"rgb_array"`` (the camera view).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
+        unknown = sorted(set(kwargs) - set(DEFAULTS))
+        if unknown:
+            raise ValueError(f"unknown argument(s) {unknown}; allowed: {sorted([*DEFAULTS, 'render_mode'])}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                             f"got {render_mode!r}")
+        cfg = {**DEFAULTS, **kwargs}
+        self.render_mode = render_mode
+        self.image_size = parse_image_size(cfg["image_size"])
+        n_obstacles = _int("n_obstacles", cfg["n_obstacles"], 0, MAX_OBSTACLES)
+        obstacle_size = _pair("obstacle_size", cfg["obstacle_size"], 0.1, 3.0, "0.1 <= min <= max <= 3.0")
+        kind_weights = self._parse_kinds(cfg["obstacle_kinds"])
+        self.randomize_appearance = cfg["randomize_appearance"]
+        if not isinstance(self.randomize_appearance, (bool, np.bool_)):
+            raise ValueError(f"randomize_appearance must be a bool, got {self.randomize_appearance!r}")
+        self.camera_noise = _float("camera_noise", cfg["camera_noise"], 0.0, 1.0)
+        if cfg["layout_split"] not in SPLITS:
+            raise ValueError(f"layout_split must be one of {list(SPLITS)}, got {cfg['layout_split']!r}")
+        self.layout_split: str = cfg["layout_split"]
+        self.reward_finish = _float("reward_finish", cfg["reward_finish"], -1e6, 1e6)
+        self.reward_collision = _float("reward_collision", cfg["reward_collision"], -1e6, 1e6)
+        self.reward_forward = _float("reward_forward", cfg["reward_forward"], -1e6, 1e6)
+        self.reward_sideways = _float("reward_sideways", cfg["reward_sideways"], -1e6, 1e6)
+        dynamic = _int("dynamic_obstacles", cfg["dynamic_obstacles"], 0, n_obstacles)
+        speed = _pair("dynamic_speed", cfg["dynamic_speed"], 0.0, 1.0, "0 <= min <= max <= 1")
+        length = _int("course_length", cfg["course_length"], 2, 40)
+        width = _float("course_width", cfg["course_width"], 3.0, 20.0)
+        max_steps = _int("max_steps", cfg["max_steps"], length, 1000)
+        radius = _float("drone_radius", cfg["drone_radius"], 0.0, 0.49, strict_lo=True)
+        fov = _float("fov", cfg["fov"], 30.0, 150.0)
+
+        self.course = Course(length=length, width=width, max_steps=max_steps, drone_radius=radius,
+                             zone=(1.5, length - 1.0))
+        self.difficulty = Difficulty(n_obstacles=n_obstacles, obstacle_size=obstacle_size,
+                                     dynamic_obstacles=dynamic, dynamic_speed=speed, kind_weights=kind_weights)
+        h, w = self.image_size
+        self.observation_space = spaces.Box(0, 255, (h, w, 3), dtype=np.uint8)
+        self.action_space = spaces.Discrete(3)
+        self.scene = Scene(self.course, self.image_size, fov_deg=fov)
+        self.layout: Layout | None = None
+        self.layout_index: int | None = None
+        self._flight: Flight | None = None
+        self._colours: list[tuple[float, float, float]] = []
+        self._frame: np.ndarray | None = None
+        self._solution: Solution | None = None
+
+    @staticmethod
+    def _parse_kinds(value: Any) -> tuple[tuple[str, float], ...]:
+        allowed = f"None, a list of kind names or a dict name -> weight (> 0); kinds: {sorted(KINDS)}"
+        if value is None:
+            return tuple(DEFAULT_KIND_WEIGHTS.items())
+        if isinstance(value, dict):
+            items = list(value.items())
+        elif isinstance(value, (list, tuple)):
+            items = [(k, DEFAULT_KIND_WEIGHTS.get(k, 1.0)) for k in value]
+        else:
+            raise ValueError(f"obstacle_kinds must be {allowed}, got {value!r}")
+        try:
+            parsed = tuple((k, float(w)) for k, w in items)
+        except (TypeError, ValueError):
+            raise ValueError(f"obstacle_kinds must be {allowed}, got {value!r}") from None
+        if not parsed or any(k not in KINDS or not w > 0 for k, w in parsed):
+            raise ValueError(f"obstacle_kinds must be {allowed}, got {value!r}")
+        return parsed
+
+    # --- public geometry ----------------------------------------------------------------------------
+
+    @property
+    def course_length(self) -> float:
+        """Metres from the start line (x = 0) to the finish line."""
+        return float(self.course.length)
+
+    @property
+    def finish_x(self) -> float:
+        """x of the finish line; the episode succeeds when the drone reaches it."""
+        return self.course.finish_x
+
+    # --- gymnasium API --------------------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        """Start an episode on a new layout.
+
+        :param seed: seeds ``np_random`` (layout choice, appearance, camera noise).
+        :param options: ``{"layout": i}`` flies layout number ``i`` of this env's split (same ``i``, same
+            layout, whatever the seed), ``{"layout": Layout(...)}`` a hand-made layout.
+        :return: observation and info.
+        """
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = sorted(set(options) - {"layout"})
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; allowed: ['layout']")
+        chosen = options.get("layout")
+        if isinstance(chosen, Layout):
+            self.layout, self.layout_index = chosen, None
+        else:
+            if chosen is None:
+                index = int(self.np_random.integers(SPLIT_SIZE))
+            elif isinstance(chosen, (int, np.integer)) and not isinstance(chosen, bool) and 0 <= chosen < SPLIT_SIZE:
+                index = int(chosen)
+            else:
+                raise ValueError(f"options['layout'] must be an int in [0, {SPLIT_SIZE}) or a Layout, got {chosen!r}")
+            self.layout_index = index
+            self.layout = generate_layout(self.course, self.difficulty, layout_seed(self.layout_split, index))
+        self._solution = None
+        self._flight = Flight(self.course, self.layout)
+        appearance = sample_appearance(self.np_random, self.layout.n_obstacles, bool(self.randomize_appearance))
+        self._colours = self.scene.show(self.layout, appearance)
+        return self._observe(), self._info()
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        """Move the drone one step.
+
+        :param action: 0 left, 1 right, 2 forward.
+        :return: observation, reward, terminated, truncated (always ``False`` here: ``TimeLimit``
+            truncates), info.
+        """
+        if self._flight is None:
+            raise RuntimeError("call reset() before step()")
+        fast_ok = isinstance(action, (int, np.integer)) and not isinstance(action, bool) and 0 <= action < 3
+        if not (fast_ok or self.action_space.contains(action)):
+            raise ValueError(f"action must be 0 (left), 1 (right) or 2 (forward), got {action!r}")
+        result = self._flight.step(int(action))
+        if result.collision:
+            reward = self.reward_collision
+        elif result.finished:
+            reward = self.reward_finish
+        elif int(action) == FORWARD:
+            reward = self.reward_forward
+        else:
+            reward = self.reward_sideways
+        if self.layout is not None and self.layout.dynamic.any():
+            moving = np.flatnonzero(self.layout.dynamic)
+            self.scene.move_obstacles(self.layout, self._flight.centers, moving)
+        terminated = result.collision or result.finished
+        return self._observe(), float(reward), bool(terminated), False, self._info()
+
+    def _observe(self) -> np.ndarray:
+        assert self._flight is not None
+        x, y = float(self._flight.position[0]), float(self._flight.position[1])
+        frame = self.scene.render(x, y)  # a fresh array every call
+        if self.camera_noise <= 0:
+            # Keep a private copy for render() only when rendering is on (saves a copy per step).
+            self._frame = frame.copy() if self.render_mode == "rgb_array" else None
+            return frame
+        self._frame = frame
+        s = self.camera_noise
+        gain = float(np.clip(self.np_random.normal(1.0, s), 0.5, 1.5))
+        noise = self.np_random.standard_normal(frame.shape, dtype=np.float32) * np.float32(s * 255.0)
+        noisy = frame.astype(np.float32) * np.float32(gain) + noise
+        return np.clip(noisy, 0, 255).astype(np.uint8)
+
+    def _info(self) -> dict[str, Any]:
+        f = self._flight
+        assert f is not None
+        return {
+            "flight_distance": float(f.flight_distance),
+            "is_success": bool(f.finished),
+            "collision": bool(f.collided),
+            "position": f.position.copy(),
+            "distance_to_finish": f.distance_to_finish,
+            "layout_index": self.layout_index,
+            "steps": f.t,
+        }
+
+    def render(self) -> np.ndarray | None:
+        """The current camera view (without camera noise) when ``render_mode="rgb_array"``."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without render_mode; use render_mode='rgb_array'")
+            return None
+        if self._frame is None:
+            raise RuntimeError("call reset() before render()")
+        return self._frame.copy()
+
+    def close(self) -> None:
+        """Release the pybullet client; safe to call more than once."""
+        scene = getattr(self, "scene", None)
+        if scene is not None:
+            scene.close()
+
+    # --- extras for evaluation and visualisation ---------------------------------------------------------
+
+    def solve(self) -> Solution | None:
+        """Shortest action sequence for the current layout from the start (the layout solver's answer)."""
+        if self.layout is None:
+            raise RuntimeError("call reset() before solve()")
+        if self._solution is None:
+            self._solution = solve(self.course, self.layout)
+        return self._solution
+
+    def optimal_return(self) -> float:
+        """Best achievable undiscounted return on the current layout."""
+        sol = self.solve()
+        if sol is None:  # pragma: no cover - generated layouts are always solvable
+            return float("nan")
+        return sol.episode_return(self.reward_finish, self.reward_forward, self.reward_sideways)
+
+    def top_down_map(self, scale: int = 40) -> np.ndarray:
+        """Top-down picture of course, obstacles (current positions) and the trajectory flown so far.
+
+        :param scale: pixels per metre.
+        :return: ``(H, W, 3)`` uint8 RGB image (forward is up).
+        """
+        if self._flight is None or self.layout is None:
+            raise RuntimeError("call reset() before top_down_map()")
+        f = self._flight
+        return top_down_map(self.course, self.layout, f.centers, self._colours, f.trajectory,
+                            collided=f.collided, scale=scale)
+
+    @property
+    def position(self) -> np.ndarray:
+        """Drone position (x, y, z) in metres."""
+        if self._flight is None:
+            raise RuntimeError("call reset() before reading position")
+        return self._flight.position.copy()

@@ -1,0 +1,91 @@
+# RL Baselines3 Zoo hyperparameters for the `ddqn` key: AGDQN with the feed-forward CnnPolicy: Double DQN
+# (van Hasselt et al. 2016) through the same loop, the paper's baseline (no recurrence, sequences of length 1).
+#   python -m sb3_agdqn.zoo train --algo ddqn --env UAVObstacleAvoidanceSmall-v0 -P
+# Sources: "Table 1" = the paper's Table 1; "CPU budget" = chosen so the run fits a 2-core CPU in about
+# 30 minutes (first guess, to be tuned); "not in the paper" = the paper does not give it (our choice).
+# policy_kwargs strings may use nn, th, np, sb3_agdqn and stable_baselines3 (sb3_agdqn.zoo evaluates them).
+
+# The paper's setting (Table 1) at 227x227x3: a GPU-sized job (the 32,768-frame buffer alone is ~5 GB of RAM).
+UAVObstacleAvoidance-v0:
+  policy: CnnPolicy
+  # Adam with AMSGrad (Table 1); network sizes: the policy defaults (NatureCNN, no hidden head layer).
+  policy_kwargs: "dict(optimizer_kwargs=dict(amsgrad=True))"
+  n_timesteps: 200000            # Table 1: 10,000 episodes x at most 20 steps
+  buffer_size: 32768             # Table 1
+  batch_size: 32                 # Table 1 (minibatch of 32 sequences)
+  gamma: 0.999                   # Table 1
+  learning_rate: 1.0e-4          # Table 1
+  exploration_decay: exponential # Table 1: eps = final + (initial - final) * exp(-rate * episodes)
+  exploration_initial_eps: 0.99  # Table 1
+  exploration_final_eps: 0.01    # Table 1
+  exploration_decay_rate: 0.0005 # Table 1 (per episode)
+  learning_starts: 1000          # not in the paper
+  train_freq: 4                  # not in the paper (SB3 DQN default)
+  gradient_steps: 1              # not in the paper
+  target_update_interval: 1000   # not in the paper (env steps)
+  sequence_length: 1             # feed-forward: one-step transitions, as Double DQN
+  eval_env_kwargs:               # sb3_agdqn.zoo extension: --eval-freq evaluates on unseen layouts
+    layout_split: eval
+  callback:
+    # the paper's metrics, discounted with its gamma 0.999 whatever the training gamma
+    - sb3_agdqn.common.callbacks.EpisodeMetricsCallback:
+        gamma: 0.999
+        window: 100
+
+# CPU-sized: 64x64 images (the Small id), trains on a 2-core CPU in about 30 minutes.
+UAVObstacleAvoidanceSmall-v0: &uav_small
+  policy: CnnPolicy
+  policy_kwargs: "dict(optimizer_kwargs=dict(amsgrad=True))"
+  n_timesteps: 40000             # CPU budget (~2,000-4,000 episodes); the lead tunes this
+  buffer_size: 32768             # Table 1
+  batch_size: 32                 # Table 1 (one-step transitions are cheap)
+  gamma: 0.999                   # Table 1
+  learning_rate: 1.0e-4          # Table 1
+  exploration_decay: exponential # Table 1
+  exploration_initial_eps: 0.99  # Table 1
+  exploration_final_eps: 0.01    # Table 1
+  # Table 1's 0.0005 per episode is sized for 10,000 episodes (eps 0.02 at the end); 0.002 reaches the same
+  # end point in ~2,500 episodes: CPU budget.
+  exploration_decay_rate: 0.002
+  learning_starts: 1000          # not in the paper
+  train_freq: 4                  # CPU budget / SB3 default
+  gradient_steps: 1
+  target_update_interval: 1000   # not in the paper
+  sequence_length: 1             # feed-forward: one-step transitions
+  eval_env_kwargs:
+    layout_split: eval
+  callback:
+    - sb3_agdqn.common.callbacks.EpisodeMetricsCallback:
+        gamma: 0.999
+        window: 100
+
+# Moving obstacles (4 of them), 64x64 like the Small id. image_size repeats the id's default so the size is
+# visible here; env_kwargs merge with --env-kwargs in sb3_agdqn.zoo and reach the eval env too.
+UAVObstacleAvoidanceDynamic-v0:
+  <<: *uav_small
+  env_kwargs:
+    image_size: 64
+
+# CartPole-v1 seeing only [x, theta] (sb3_agdqn.common.wrappers). Double DQN has no memory, so it sees
+# one step only: the POMDP baseline. Values: not in the paper, untuned first guess.
+CartPoleNoVelocity-v1: &cartpole
+  policy: MlpPolicy
+  policy_kwargs: "dict(net_arch=[64, 64])"
+  n_timesteps: 50000
+  buffer_size: 50000
+  learning_starts: 1000
+  batch_size: 32
+  gamma: 0.99
+  learning_rate: 1.0e-3
+  exploration_fraction: 0.2
+  exploration_final_eps: 0.02
+  train_freq: 4
+  gradient_steps: 1
+  target_update_interval: 500
+  sequence_length: 1
+  callback:
+    - sb3_agdqn.common.callbacks.EpisodeMetricsCallback:
+        window: 100
+
+# rl_zoo3's own CartPole without velocity (4 inputs, the velocities zeroed).
+CartPoleNoVel-v1: *cartpole
