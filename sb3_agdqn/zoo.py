@@ -53,7 +53,7 @@ from torch import nn
 import sb3_agdqn
 import sb3_agdqn.common.wrappers
 from sb3_agdqn.agdqn.agdqn import AGDQN
-from sb3_agdqn.common.callbacks import EpisodeEvalCallback, EpisodeMetricsCallback
+from sb3_agdqn.common.callbacks import EpisodeEvalCallback, EpisodeMetricsCallback, evaluate_episodes
 
 # Algorithm key -> default policy alias (used when the YAML entry has no ``policy:``).
 ALGO_DEFAULT_POLICY: dict[str, str] = {
@@ -271,6 +271,17 @@ def _experiment_manager_class() -> type:
                         callback.csv_path = str(Path(self.save_path) / "episodes.csv")
             return result
 
+        def save_trained_model(self, model: Any) -> None:
+            super().save_trained_model(model)
+            if FINAL_EVALUATION["episodes"] > 0:
+                final_evaluation(
+                    model,
+                    self.env_name.gym_id,
+                    self.eval_env_kwargs,
+                    FINAL_EVALUATION["episodes"],
+                    Path(self.save_path),
+                )
+
         def _preprocess_hyperparams(self, hyperparams: dict[str, Any]) -> Any:
             if isinstance(hyperparams.get("policy_kwargs"), str):
                 hyperparams["policy_kwargs"] = eval_policy_kwargs(hyperparams["policy_kwargs"])
@@ -380,14 +391,73 @@ def _argv(argv: list[str]) -> Iterator[None]:
         sys.argv = saved
 
 
+# Episodes of the evaluation after training (``--final-eval N``, an option of this entry point, not rl_zoo3's).
+FINAL_EVALUATION = {"episodes": 0}
+
+
+def final_evaluation(model: Any, env_id: str, env_kwargs: dict[str, Any], n_episodes: int, save_path: Path) -> dict:
+    """
+    Evaluate a trained model on ``n_episodes`` episodes of the eval env (for the UAV configs: unseen layouts),
+    print the paper's metrics and write them to ``final_eval.json`` in the run folder.
+
+    :param model: the trained model
+    :param env_id: env id
+    :param env_kwargs: kwargs of the eval env (the config's ``eval_env_kwargs`` merged in)
+    :param n_episodes: number of episodes
+    :param save_path: run folder
+    :return: the summary written
+    """
+    import gymnasium as gym
+
+    env = gym.make(env_id, **(env_kwargs or {}))
+    env.reset(seed=12_345)  # seeds the layout draw of the eval episodes
+    metrics = evaluate_episodes(model, env, n_episodes=n_episodes, deterministic=True)
+    env.close()
+    summary = {
+        "env_id": env_id,
+        "env_kwargs": {key: str(value) for key, value in (env_kwargs or {}).items()},
+        "episodes": n_episodes,
+        "success_rate": float(np.nanmean(metrics["success"])),
+        "mean_return": float(np.mean(metrics["returns"])),
+        "mean_discounted_return": float(np.mean(metrics["discounted_returns"])),
+        "mean_flight_distance": float(np.nanmean(metrics["flight_distance"])),
+        "collision_rate": float(np.nanmean(metrics["collision"])),
+    }
+    (save_path / "final_eval.json").write_text(json.dumps(summary, indent=2))
+    print(
+        f"Final evaluation on {n_episodes} episodes of {env_id} {summary['env_kwargs']}: "
+        f"success rate {summary['success_rate']:.1%}, mean return {summary['mean_return']:.2f}, "
+        f"discounted return {summary['mean_discounted_return']:.2f}, "
+        f"flight distance {summary['mean_flight_distance']:.2f} m, collisions {summary['collision_rate']:.1%}"
+    )
+    return summary
+
+
+def _pop_final_eval(argv: list[str]) -> list[str]:
+    if "--final-eval" not in argv:
+        FINAL_EVALUATION["episodes"] = 0
+        return argv
+    index = argv.index("--final-eval")
+    try:
+        episodes = int(argv[index + 1])
+    except (IndexError, ValueError):
+        raise ZooConfigError("--final-eval needs a number of episodes, e.g. --final-eval 100") from None
+    if episodes < 1:
+        raise ZooConfigError(f"--final-eval must be >= 1, got {episodes}")
+    FINAL_EVALUATION["episodes"] = episodes
+    return argv[:index] + argv[index + 2 :]
+
+
 def train(argv: list[str]) -> None:
     """
-    ``rl_zoo3.train`` with the sb3_agdqn keys (``optimize`` passes ``-optimize``).
+    ``rl_zoo3.train`` with the sb3_agdqn keys (``optimize`` passes ``-optimize``), plus ``--final-eval N``:
+    after training, evaluate the saved model on N episodes of the eval env and print the success rate.
 
     :param argv: rl_zoo3.train's arguments
     """
     import rl_zoo3.train
 
+    argv = _pop_final_eval(list(argv))
     argv = _check_algo(argv)
     _check_env(argv, "CartPole-v1")
     _check_tensorboard(argv)

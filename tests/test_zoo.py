@@ -1,7 +1,9 @@
+
 """Zoo configs build their models; `python -m sb3_agdqn.zoo train/enjoy/optimize` run; bad input: clear errors."""
 
 import copy
 import csv
+import json
 from pathlib import Path
 
 import gymnasium as gym
@@ -134,10 +136,15 @@ def test_train_then_enjoy_uav_small_with_config_env_kwargs(tmp_path, monkeypatch
     monkeypatch.chdir(tmp_path)
     zoo.main(
         ["train", "--algo", "agdqn", "--env", "UAVObstacleAvoidanceSmall-v0", "-conf", str(config), "-n", "100",
-         "-f", "logs", *FAST, "--eval-freq", "100", "--eval-episodes", "1", "--env-kwargs", "n_obstacles:8"]
+         "-f", "logs", *FAST, "--eval-freq", "100", "--eval-episodes", "1", "--env-kwargs", "n_obstacles:8",
+         "--final-eval", "3"]
     )  # fmt: skip
     run = latest_run(tmp_path / "logs", "agdqn", "UAVObstacleAvoidanceSmall-v0")
     out = capsys.readouterr().out
+    final = json.loads((run / "final_eval.json").read_text())
+    assert final["episodes"] == 3 and 0.0 <= final["success_rate"] <= 1.0
+    assert final["env_kwargs"]["layout_split"] == "eval"  # the final evaluation flies unseen layouts
+    assert "Final evaluation on 3 episodes" in out
     eval_table = out[out.index("| eval/") :]
     for key in ("discounted_return", "flight_distance", "success_rate", "collision_rate"):
         assert f"|    {key}" in eval_table, key
