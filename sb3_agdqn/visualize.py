@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import ast
 import json
-import math
 import sys
 import zipfile
 from collections.abc import Sequence
@@ -152,7 +151,9 @@ def _check_spaces(model: AGDQN, env: gym.Env) -> None:
             f"pass the env (id and kwargs such as image_size) the model was trained on"
         )
     if env.action_space != model.action_space:
-        raise ValueError(f"the env's action space {env.action_space} differs from the model's {model.action_space}")
+        raise ValueError(
+            f"the env's action space {env.action_space} differs from the model's {model.action_space}"
+        )
 
 
 def _top_down(env: gym.Env) -> np.ndarray | None:
@@ -206,7 +207,8 @@ def record_episode(
             policy.q_net.train(True)
             policy.q_net.q_head.reset_noise()
         with th.no_grad():
-            q_values, state_used, state = policy.step(obs_tensor, state, episode_start)  # type: ignore[arg-type]
+            step = policy.step(obs_tensor, state, episode_start)  # type: ignore[arg-type]
+        q_values, state_used, state = step
         episode_start = th.zeros(1, dtype=th.bool, device=policy.device)
         q = q_values[0].cpu().numpy().astype(np.float64)
         action = int(q.argmax())
@@ -216,7 +218,10 @@ def record_episode(
         if isinstance(encoder, GlimpseNetworkEncoder):
             # The locations in the state passed into this step: the ones the Spatial Transformer just cut.
             locations = state_used[-1][0].cpu().numpy()
-        if isinstance(encoder, GlimpseNetworkEncoder | DARQNEncoder) and encoder.last_attention_weights is not None:
+        if (
+            isinstance(encoder, GlimpseNetworkEncoder | DARQNEncoder)
+            and encoder.last_attention_weights is not None
+        ):
             weights = encoder.last_attention_weights[0].cpu().numpy()
         image = _rgb_image(obs)
         obs, reward, terminated, truncated, info = env.step(action)
@@ -285,8 +290,8 @@ def draw_glimpses(
     colours = _colours(relative)
     max_thickness = max(1, min(3, scale))
     for i in np.argsort(relative, kind="stable"):
-        x0, y0, x1, y1 = (int(round(v * scale)) for v in boxes[i])
-        thickness = 1 + int(round((max_thickness - 1) * relative[i]))
+        x0, y0, x1, y1 = (round(v * scale) for v in boxes[i])
+        thickness = 1 + round((max_thickness - 1) * float(relative[i]))
         colour = tuple(int(c) for c in colours[i])
         for inset in range(thickness):
             if x1 - 1 - inset <= x0 + inset or y1 - 1 - inset <= y0 + inset:
@@ -314,7 +319,9 @@ def draw_heatmap(canvas: np.ndarray, weights: np.ndarray, feature_map_hw: tuple[
     """
     h, w = feature_map_hw
     relative = _relative(np.asarray(weights, dtype=np.float64).reshape(h, w))
-    heat = cv2.resize(relative.astype(np.float32), (canvas.shape[1], canvas.shape[0]), interpolation=cv2.INTER_NEAREST)
+    heat = cv2.resize(
+        relative.astype(np.float32), (canvas.shape[1], canvas.shape[0]), interpolation=cv2.INTER_NEAREST
+    )
     colour = _colours(heat.reshape(-1)).reshape(*heat.shape, 3).astype(np.float32)
     alpha = (0.6 * heat)[..., None]
     canvas[...] = np.clip(canvas * (1 - alpha) + colour * alpha, 0, 255).astype(np.uint8)
@@ -402,7 +409,11 @@ def draw_frame(
     encoder = model.policy.q_net.encoder
     image_h, image_w = record.image.shape[:2]
     camera = cv2.resize(record.image, (image_w * scale, image_h * scale), interpolation=cv2.INTER_NEAREST)
-    if record.action is not None and record.attention_weights is not None and isinstance(encoder, DARQNEncoder):
+    if (
+        record.action is not None
+        and record.attention_weights is not None
+        and isinstance(encoder, DARQNEncoder)
+    ):
         draw_heatmap(camera, record.attention_weights, encoder.feature_map_hw)  # type: ignore[arg-type]
     if record.glimpse_locations is not None and isinstance(encoder, GlimpseNetworkEncoder):
         boxes = glimpse_boxes(record.glimpse_locations, encoder.glimpse_size, (image_h, image_w))
@@ -410,7 +421,9 @@ def draw_frame(
     width = max(camera.shape[1], _PANEL_MIN_WIDTH)
     if camera.shape[1] < width:  # centre a narrow camera image above the panel
         pad = width - camera.shape[1]
-        camera = cv2.copyMakeBorder(camera, 0, 0, pad // 2, pad - pad // 2, cv2.BORDER_CONSTANT, value=_BACKGROUND)
+        camera = cv2.copyMakeBorder(
+            camera, 0, 0, pad // 2, pad - pad // 2, cv2.BORDER_CONSTANT, value=_BACKGROUND
+        )
     # The same number of lines on every frame keeps the frame size constant.
     n_lines = 2 + n_actions + 1 + (2 if isinstance(encoder, GlimpseNetworkEncoder | DARQNEncoder) else 0) + 1
     panel = _text_panel(record, width, _describe(model), names, n_lines)
@@ -419,7 +432,7 @@ def draw_frame(
         return left
     height = map_height or left.shape[0]
     top = record.top_down
-    map_width = max(1, int(round(top.shape[1] * height / top.shape[0])))
+    map_width = max(1, round(top.shape[1] * height / top.shape[0]))
     top = cv2.resize(top, (map_width, height), interpolation=cv2.INTER_AREA)
     if height < left.shape[0]:
         top = cv2.copyMakeBorder(top, 0, left.shape[0] - height, 0, 0, cv2.BORDER_CONSTANT, value=_BACKGROUND)
@@ -431,7 +444,7 @@ def _action_names(env: gym.Env, n_actions: int) -> list[str]:
     try:
         from uav_env import UAVObstacleAvoidanceEnv
     except ImportError:  # pragma: no cover - uav_env ships with this package
-        UAVObstacleAvoidanceEnv = None  # type: ignore[assignment,misc]  # noqa: N806
+        UAVObstacleAvoidanceEnv = None  # type: ignore[assignment,misc]
     if UAVObstacleAvoidanceEnv is not None and isinstance(env.unwrapped, UAVObstacleAvoidanceEnv):
         return list(UAV_ACTION_NAMES)
     return [f"a{i}" for i in range(n_actions)]
@@ -466,7 +479,9 @@ def render_episode(
 def _check_video_path(path: str | Path) -> Path:
     path = Path(path)
     if path.suffix.lower() not in VIDEO_EXTENSIONS:
-        raise ValueError(f"unsupported video extension {path.suffix!r} of {str(path)!r}; use one of {VIDEO_EXTENSIONS}")
+        raise ValueError(
+            f"unsupported video extension {path.suffix!r} of {str(path)!r}; use one of {VIDEO_EXTENSIONS}"
+        )
     return path
 
 
@@ -497,7 +512,7 @@ def write_video(frames: Sequence[np.ndarray], path: str | Path, fps: float = 4) 
     stack = np.stack([np.asarray(f, dtype=np.uint8) for f in frames])
     if path.suffix.lower() == ".gif":
         # Pillow takes the frame duration in milliseconds; loop=0 repeats forever.
-        iio.imwrite(path, stack, extension=".gif", duration=int(round(1000 / fps)), loop=0)
+        iio.imwrite(path, stack, extension=".gif", duration=round(1000 / fps), loop=0)
     else:
         h, w = shape[:2]
         pad_h, pad_w = -h % 16, -w % 16
@@ -523,7 +538,7 @@ def frame_strip(frames: Sequence[np.ndarray], n: int = 5, gap: int = 6) -> np.nd
     if not frames:
         raise ValueError("`frames` is empty")
     n = max(1, min(n, len(frames)))
-    picks = sorted({int(round(i * (len(frames) - 1) / max(1, n - 1))) for i in range(n)})
+    picks = sorted({round(i * (len(frames) - 1) / max(1, n - 1)) for i in range(n)})
     h = frames[0].shape[0]
     spacer = np.full((h, gap, 3), 255, np.uint8)
     parts: list[np.ndarray] = []
@@ -576,12 +591,14 @@ def load_model(path: str | Path) -> AGDQN:
         raise FileNotFoundError(f"no model file {str(path)!r}")
     try:
         return AGDQN.load(path, device="cpu", buffer_size=_minimal_buffer_size(path))
-    except Exception as error:  # noqa: BLE001  (any failure means: not an AGDQN zip we can read)
-        raise ValueError(f"cannot load {str(path)!r} as an AGDQN model: {type(error).__name__}: {error}") from error
+    except Exception as error:  # any failure means: not an AGDQN zip we can read
+        raise ValueError(
+            f"cannot load {str(path)!r} as an AGDQN model: {type(error).__name__}: {error}"
+        ) from error
 
 
 def _make_env(env_id: str, env_kwargs: dict[str, Any], layout_split: str) -> gym.Env:
-    import uav_env  # noqa: F401  (registers the UAV ids)
+    import uav_env  # registers the UAV ids
 
     try:
         spec = gym.spec(env_id)
@@ -604,23 +621,43 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--model", required=True, help="AGDQN model zip (e.g. a zoo run's best_model.zip)")
     parser.add_argument("--env", default="UAVObstacleAvoidanceSmall-v0", help="gymnasium env id")
-    parser.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY:VALUE", help="env keyword arguments")
-    parser.add_argument("--episodes", type=int, default=1, help="episodes, one after the other in one video")
-    parser.add_argument("--seed", type=int, default=0, help="reset seed of the first episode (then +1 per episode)")
     parser.add_argument(
-        "--layout", type=int, default=None, help="UAV env: layout number of the first episode (then +1 per episode)"
+        "--env-kwargs", nargs="*", default=[], metavar="KEY:VALUE", help="env keyword arguments"
     )
-    parser.add_argument("--layout-split", default="eval", choices=LAYOUT_SPLITS, help="UAV env: layouts to fly")
+    parser.add_argument("--episodes", type=int, default=1, help="episodes, one after the other in one video")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="reset seed of the first episode (then +1 per episode)"
+    )
+    parser.add_argument(
+        "--layout",
+        type=int,
+        default=None,
+        help="UAV env: layout number of the first episode (then +1 per episode)",
+    )
+    parser.add_argument(
+        "--layout-split", default="eval", choices=LAYOUT_SPLITS, help="UAV env: layouts to fly"
+    )
     parser.add_argument("--out", default="episode.gif", help="output file, .gif or .mp4")
     parser.add_argument("--fps", type=float, default=4, help="frames per second")
     parser.add_argument("--scale", type=int, default=4, help="upscaling of the camera image")
-    parser.add_argument("--strip", default=None, metavar="PNG", help="also save a strip of frames of episode 1")
+    parser.add_argument(
+        "--strip", default=None, metavar="PNG", help="also save a strip of frames of episode 1"
+    )
     parser.add_argument("--strip-frames", type=int, default=5, help="frames in the --strip picture")
     greedy = parser.add_mutually_exclusive_group()
-    greedy.add_argument("--deterministic", dest="deterministic", action="store_true", default=True,
-                        help="greedy actions (the default)")
-    greedy.add_argument("--stochastic", dest="deterministic", action="store_false",
-                        help="epsilon-greedy with the model's exploration rate")
+    greedy.add_argument(
+        "--deterministic",
+        dest="deterministic",
+        action="store_true",
+        default=True,
+        help="greedy actions (the default)",
+    )
+    greedy.add_argument(
+        "--stochastic",
+        dest="deterministic",
+        action="store_false",
+        help="epsilon-greedy with the model's exploration rate",
+    )
     return parser
 
 
@@ -654,13 +691,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as error:
         parser.error(f"argument --env-kwargs: {error}")
     th.set_num_threads(1)  # one small network, one step at a time: threads only add overhead
+    model.set_random_seed(args.seed)  # --stochastic (epsilon, noisy weights) reproducible from --seed
     frames: list[np.ndarray] = []
     try:
         for episode in range(args.episodes):
             options = None if args.layout is None else {"layout": args.layout + episode}
             try:
                 episode_frames = render_episode(
-                    model, env, args.deterministic, args.seed + episode, scale=args.scale, reset_options=options
+                    model,
+                    env,
+                    args.deterministic,
+                    args.seed + episode,
+                    scale=args.scale,
+                    reset_options=options,
                 )
             except ValueError as error:
                 parser.error(f"argument --env/--env-kwargs: {error}")
