@@ -39,7 +39,10 @@ UAVObstacleAvoidanceSmall-v0: &uav_small
   policy: DRQNPolicy
   # LSTM 128: CPU budget, as agdqn.yml.
   policy_kwargs: "dict(lstm_hidden_size=128, optimizer_kwargs=dict(amsgrad=True))"
-  n_timesteps: 40000             # CPU budget (~2,000-4,000 episodes); the lead tunes this
+  n_timesteps: 20000             # CPU budget: AG-DQN ~15 min on a 2-core CPU (probes: success still rising at 16-20k)
+  env_kwargs:                    # CPU-sized difficulty, the same for all four keys: at the env's default of 14
+    n_obstacles: 10              # obstacles every agent stayed at 10-30% success within 20k steps (see
+                                 # docs/results/preliminary); at 10 they reach ~50% (always-forward: 14%)
   buffer_size: 32768             # Table 1
   batch_size: 16                 # CPU budget (Table 1: 32)
   gamma: 0.999                   # Table 1
