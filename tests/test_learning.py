@@ -11,30 +11,25 @@ import pytest
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
-from sb3_agdqn import AGDQN
-from sb3_agdqn.common.wrappers import make_cartpole_no_velocity
+from sb3_agdqn import AGDQN, zoo
+from sb3_agdqn.common.wrappers import CARTPOLE_NO_VELOCITY_ID, make_cartpole_no_velocity
 
-# The same values as zoo_configs/drqn.yml's CartPoleNoVelocity-v1 entry.
-HYPERPARAMETERS = dict(
-    learning_rate=1e-3,
-    buffer_size=50_000,
-    learning_starts=1_000,
-    batch_size=32,
-    gamma=0.99,
-    train_freq=4,
-    target_update_interval=1_000,
-    exploration_fraction=0.2,
-    exploration_final_eps=0.02,
-    sequence_length=16,
-    burn_in=8,
-    n_steps=3,
-)
-POLICY_KWARGS = {"MlpDRQNPolicy": dict(lstm_hidden_size=64, net_arch=[64]), "MlpPolicy": dict(net_arch=[64, 64])}
+
+def config(algo: str) -> dict:
+    """The CartPoleNoVelocity-v1 entry of zoo_configs/<algo>.yml, as AGDQN keyword arguments."""
+    entry = dict(zoo.load_config(zoo.default_config(algo))[CARTPOLE_NO_VELOCITY_ID])
+    for key in ("n_timesteps", "callback", "policy"):
+        entry.pop(key)
+    entry["policy_kwargs"] = zoo.eval_policy_kwargs(entry["policy_kwargs"])
+    return entry
+
+
+CONFIG_OF = {"MlpDRQNPolicy": "drqn", "MlpPolicy": "ddqn"}
 
 
 def train_and_evaluate(policy: str, seed: int, steps: int = 100_000) -> float:
     env = make_vec_env(make_cartpole_no_velocity, n_envs=1, seed=seed)
-    model = AGDQN(policy, env, seed=seed, policy_kwargs=POLICY_KWARGS[policy], **HYPERPARAMETERS)
+    model = AGDQN(policy, env, seed=seed, **config(CONFIG_OF[policy]))
     model.learn(steps)
     eval_env = make_vec_env(make_cartpole_no_velocity, n_envs=1, seed=2_000 + seed)
     mean_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=20, deterministic=True)

@@ -77,10 +77,12 @@ UAVObstacleAvoidanceDynamic-v0:
 # CartPole-v1 seeing only [x, theta] (sb3_agdqn.common.wrappers). Attention over a feature map needs
 # images: on vector observations the darqn key trains the recurrent core alone (MlpDRQNPolicy, the same entry as
 # drqn.yml); a pipeline/POMDP check. Values: not in the paper, untuned first guess.
+# Checked by tests/test_learning.py (slow): 100k steps, MlpDRQNPolicy 447.6 / 500 / 500 (seeds 0-2, 20 eval
+# episodes), the feed-forward MlpPolicy with the same values 35 (seed 0).
 CartPoleNoVelocity-v1: &cartpole
   policy: MlpDRQNPolicy
   policy_kwargs: "dict(lstm_hidden_size=64, net_arch=[64])"
-  n_timesteps: 50000
+  n_timesteps: 100000
   buffer_size: 50000
   learning_starts: 1000
   batch_size: 32
@@ -90,9 +92,10 @@ CartPoleNoVelocity-v1: &cartpole
   exploration_final_eps: 0.02
   train_freq: 4
   gradient_steps: 1
-  target_update_interval: 500
-  sequence_length: 8
-  burn_in: 4
+  target_update_interval: 1000
+  sequence_length: 16             # stored state + burn-in (R2D2 style)
+  burn_in: 8
+  n_steps: 3
   callback:
     - sb3_agdqn.common.callbacks.EpisodeMetricsCallback:
         window: 100
