@@ -120,9 +120,10 @@ def test_train_then_enjoy_cartpole(tmp_path, monkeypatch, capsys):
 
     assert isinstance(rl_zoo3.enjoy.ALGOS["agdqn"], zoo._SmallBufferLoader)
 
-    # enjoy's loader gives the model the smallest buffer one sequence needs, not the config's 50,000 steps
+    # enjoy's loader gives the model the smallest buffer one sequence needs (burn_in + sequence_length + 1),
+    # not the config's 50,000 steps
     model = zoo._SmallBufferLoader(AGDQN).load(saved)
-    assert model.replay_buffer.buffer_size == model.burn_in + model.sequence_length + 1 == 25  # burn_in 8 + sequence_length 16 + 1
+    assert model.replay_buffer.buffer_size == model.burn_in + model.sequence_length + 1 == 25
 
 
 @needs_uav
