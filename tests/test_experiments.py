@@ -223,3 +223,12 @@ def test_report_writes_plots_table_and_summary(tiny_study):
                                           "flight_distance": 1.0, "collision_rate": 1.0}}))
     assert main(["report", "--out", str(root), "--anchors", str(anchors), "--thresholds", "0.5"]) == 0
     assert "*forward policy*" not in (root / "results.md").read_text()
+
+
+def test_report_line_survives_a_result_without_timings(capsys):
+    """A run finished by another process meanwhile returns no train_wall_s: the summary line must not crash."""
+    from sb3_agdqn.experiments.runs import _report
+
+    result = {"run": "ddqn/seed_1", "status": "skipped", "num_timesteps": 20000, "train_wall_s": None}
+    assert _report(result, verbose=1) is result
+    assert "skipped ddqn/seed_1: 20000 steps, 0s" in capsys.readouterr().out

@@ -532,6 +532,8 @@ def run_study(
 
 def _report(result: dict[str, Any], verbose: int) -> dict[str, Any]:
     if verbose:
-        detail = result.get("error") or f"{result.get('num_timesteps')} steps, {result.get('train_wall_s', 0):.0f}s"
+        # A run another process finished meanwhile comes back without timings.
+        seconds = result.get("train_wall_s") or 0.0
+        detail = result.get("error") or f"{result.get('num_timesteps')} steps, {seconds:.0f}s"
         print(f"{result['status']} {result['run']}: {detail}", flush=True)
     return result
