@@ -3,8 +3,8 @@ The predefined studies (the paper's Figs. 5-10) as lists of run specs.
 
 Config values come from one place: the zoo YAML files ``zoo_configs/<key>.yml``, entry of the study's env id
 (``UAVObstacleAvoidanceSmall-v0``), read with the zoo's conventions (``policy``, ``policy_kwargs`` string,
-``n_timesteps``, ``env_kwargs``, ``n_envs``, ``frame_stack``). Only where a file or entry is missing does
-:data:`FALLBACK_CONFIGS` below apply (each run's ``spec.json`` records which source it used).
+``n_timesteps``, ``env_kwargs``, ``n_envs``, ``frame_stack``). A missing entry for an AGDQN key is an error;
+only the RecurrentPPO peer, which has no YAML, uses :data:`FALLBACK_CONFIGS` (``spec.json`` records the source).
 
 - ``comparison`` (Fig. 5): AG-DQN, DARQN, DRQN and Double DQN (all :class:`sb3_agdqn.AGDQN`, each from its own
   zoo file), plus the two peers a user would pick instead, unchanged from their libraries: SB3's
@@ -40,34 +40,9 @@ ZOO_ONLY_KEYS = ("n_timesteps", "policy", "env_kwargs", "n_envs", "frame_stack",
                  "normalize", "vec_env_wrapper", "eval_env_kwargs")
 
 # ------------------------------------------------------------------------------------------------------
-# FALLBACK DEFAULTS - used only where zoo_configs/<key>.yml has no entry for the env id.
-# Table 1 of the paper where it fits a 2-core CPU (gamma 0.999, buffer 32,768, batch 32, Adam/AMSGrad lr 1e-4,
-# epsilon 0.99 -> 0.01); exploration decays linearly over 30% of a CPU-sized budget instead of per episode
-# at rate 0.0005 (which needs the paper's 10,000 episodes to get near its final epsilon).
-_AGDQN_SHARED: dict[str, Any] = dict(
-    n_timesteps=50_000,
-    env_kwargs=dict(image_size=64),
-    learning_rate=1e-4,
-    buffer_size=32_768,
-    learning_starts=1_000,
-    batch_size=32,
-    gamma=0.999,
-    train_freq=4,
-    gradient_steps=1,
-    target_update_interval=1_000,
-    exploration_fraction=0.3,
-    exploration_initial_eps=0.99,
-    exploration_final_eps=0.01,
-    sequence_length=8,
-    burn_in=0,
-)
+# FALLBACK DEFAULTS - only for the RecurrentPPO peer, which has no zoo YAML of its own. The AGDQN keys have no
+# fallback: their values live in zoo_configs/<key>.yml only, so a study can never run on a silent second copy.
 FALLBACK_CONFIGS: dict[str, dict[str, Any]] = {
-    "agdqn": {**_AGDQN_SHARED, "policy": "AGDQNPolicy",
-              "policy_kwargs": "dict(n_glimpses=16, glimpse_size=9, optimizer_kwargs=dict(amsgrad=True))"},
-    "darqn": {**_AGDQN_SHARED, "policy": "DARQNPolicy", "policy_kwargs": "dict(optimizer_kwargs=dict(amsgrad=True))"},
-    "drqn": {**_AGDQN_SHARED, "policy": "DRQNPolicy", "policy_kwargs": "dict(optimizer_kwargs=dict(amsgrad=True))"},
-    "ddqn": {**_AGDQN_SHARED, "policy": "CnnPolicy", "sequence_length": 1,
-             "policy_kwargs": "dict(optimizer_kwargs=dict(amsgrad=True))"},
     # sb3-contrib's RecurrentPPO defaults except rollout size and epochs (rl-zoo's Atari-style ppo_lstm values)
     # and gamma (the study's, so the discounted returns compare).
     "ppo_lstm": dict(n_timesteps=50_000, env_kwargs=dict(image_size=64), policy="CnnLstmPolicy", n_envs=4,
