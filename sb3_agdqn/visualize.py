@@ -414,7 +414,7 @@ def draw_frame(
         and record.attention_weights is not None
         and isinstance(encoder, DARQNEncoder)
     ):
-        draw_heatmap(camera, record.attention_weights, encoder.feature_map_hw)  # type: ignore[arg-type]
+        draw_heatmap(camera, record.attention_weights, encoder.feature_map_hw)
     if record.glimpse_locations is not None and isinstance(encoder, GlimpseNetworkEncoder):
         boxes = glimpse_boxes(record.glimpse_locations, encoder.glimpse_size, (image_h, image_w))
         draw_glimpses(camera, boxes, record.attention_weights, scale, labels=len(boxes) <= 32)

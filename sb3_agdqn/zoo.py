@@ -41,7 +41,7 @@ import types
 import zipfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch as th
@@ -54,6 +54,9 @@ import sb3_agdqn
 import sb3_agdqn.common.wrappers
 from sb3_agdqn.agdqn.agdqn import AGDQN
 from sb3_agdqn.common.callbacks import EpisodeEvalCallback, EpisodeMetricsCallback, evaluate_episodes
+
+if TYPE_CHECKING:  # rl_zoo3 is optional and imported lazily
+    from rl_zoo3.exp_manager import ExperimentManager
 
 # Algorithm key -> default policy alias (used when the YAML entry has no ``policy:``).
 ALGO_DEFAULT_POLICY: dict[str, str] = {
@@ -207,12 +210,13 @@ def register() -> None:
     for key in ALGO_KEYS:
         rl_zoo3.utils.ALGOS[key] = AGDQN
         rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER[key] = _make_sampler(recurrent=key != "ddqn")
-        rl_zoo3.hyperparams_opt.HYPERPARAMS_CONVERTER[key] = convert_sampled_params
+        # rl_zoo3 calls it positionally; its type names the parameter `sampled_params`.
+        rl_zoo3.hyperparams_opt.HYPERPARAMS_CONVERTER[key] = convert_sampled_params  # type: ignore[assignment]
     # create_callbacks() builds the --eval-freq callback from this module-level name.
-    rl_zoo3.exp_manager.EvalCallback = EpisodeEvalCallback  # type: ignore[misc]
+    rl_zoo3.exp_manager.EvalCallback = EpisodeEvalCallback  # type: ignore[misc, assignment]
 
 
-def _experiment_manager_class() -> type:
+def _experiment_manager_class() -> type[ExperimentManager]:
     from rl_zoo3.exp_manager import ExperimentManager
 
     class AGDQNExperimentManager(ExperimentManager):
@@ -482,7 +486,7 @@ def enjoy(argv: list[str]) -> None:
         print("The env has no 'human' render mode: running enjoy with --no-render")
         argv = [*argv, "--no-render"]
     # enjoy only sets buffer_size=1 for the off-policy algorithms it lists; a private table avoids it.
-    rl_zoo3.enjoy.ALGOS = {**ALGOS, **{key: _SmallBufferLoader(AGDQN) for key in ALGO_KEYS}}  # type: ignore[dict-item]
+    rl_zoo3.enjoy.ALGOS = {**ALGOS, **{key: _SmallBufferLoader(AGDQN) for key in ALGO_KEYS}}  # type: ignore[misc]
     with _argv(["python -m sb3_agdqn.zoo enjoy", *argv]):
         rl_zoo3.enjoy.enjoy()
 

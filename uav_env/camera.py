@@ -79,7 +79,9 @@ class Scene:
         a, b, _, d = (np.asarray(c, dtype=np.float64) for c in quads[0])
         normal = np.cross(b - a, d - a)
         normal = (normal / np.linalg.norm(normal)).tolist()
-        vertices, indices, uv = [], [], []
+        vertices: list[list[float]] = []
+        indices: list[int] = []
+        uv: list[list[float]] = []
         for corners, quad_uv in zip(quads, uvs):
             k = len(vertices)
             vertices += [list(c) for c in corners]

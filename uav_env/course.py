@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -291,7 +292,7 @@ class Flight:
         self._static_boxes = np.concatenate([layout.boxes(), self.walls])
         self.t = 0
         self.flight_distance = 0.0
-        self.trajectory: list[tuple[float, float]] = [tuple(layout.start)]
+        self.trajectory: list[tuple[float, float]] = [cast(tuple[float, float], tuple(layout.start))]
         self.collided = False
         self.finished = False
 
@@ -464,10 +465,11 @@ def _solve_static(ok: np.ndarray, n_rows: int, j0: int, horizon: int) -> Solutio
         for i, j in frontier:
             if fwd[i][j] and i + 1 == n_rows:  # crossing the finish line
                 actions = [FORWARD]
-                node: tuple[int, int] | None = (i, j)
-                while parent[node] is not None:
-                    node, a = parent[node]
+                link = parent[(i, j)]
+                while link is not None:
+                    node, a = link
                     actions.append(a)
+                    link = parent[node]
                 return Solution(tuple(actions[::-1]))
             for a, (ii, jj), allowed in (
                 (FORWARD, (i + 1, j), fwd[i][j]),

@@ -243,7 +243,7 @@ class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
         self._colours = self.scene.show(self.layout, appearance)
         return self._observe(), self._info()
 
-    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+    def step(self, action: int | np.integer) -> tuple[np.ndarray, float, bool, bool, dict]:
         """Move the drone one step.
 
         :param action: 0 left, 1 right, 2 forward.

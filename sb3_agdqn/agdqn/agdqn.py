@@ -3,13 +3,14 @@
 import io
 import math
 import pathlib
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import DQN
 from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
@@ -35,8 +36,16 @@ class _AddWithStates:
     def __init__(self, buffer: SequenceReplayBuffer, states: tuple[np.ndarray, ...]) -> None:
         self.buffer, self.states = buffer, states
 
-    def add(self, *args: Any) -> None:
-        self.buffer.add(*args, states=self.states)
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        self.buffer.add(obs, next_obs, action, reward, done, infos, states=self.states)
 
 
 class AGDQN(DQN):
@@ -67,8 +76,8 @@ class AGDQN(DQN):
     ``policy_kwargs=dict(optimizer_kwargs=dict(amsgrad=True))``, learning rate 1e-4).
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = dict(POLICY_ALIASES)  # type: ignore[assignment]
-    policy: RecurrentQPolicy
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = dict(POLICY_ALIASES)
+    policy: RecurrentQPolicy  # type: ignore[assignment]  # narrows DQN's DQNPolicy
     q_net: RecurrentQNetwork  # type: ignore[assignment]
     q_net_target: RecurrentQNetwork  # type: ignore[assignment]
     replay_buffer: SequenceReplayBuffer  # type: ignore[assignment]
@@ -195,19 +204,19 @@ class AGDQN(DQN):
         )
 
     def _make_replay_buffer(self) -> SequenceReplayBuffer:
-        buffer_class = self.replay_buffer_class
+        buffer_class = cast("type[SequenceReplayBuffer] | None", self.replay_buffer_class)
         if buffer_class is None:
             buffer_class = PrioritizedSequenceReplayBuffer if self.prioritized_replay else SequenceReplayBuffer
         elif self.prioritized_replay and not issubclass(buffer_class, PrioritizedSequenceReplayBuffer):
             raise ValueError("`prioritized_replay=True` needs a PrioritizedSequenceReplayBuffer `replay_buffer_class`")
         stores_state = self.policy.is_recurrent and self.start_state == "stored"
-        return buffer_class(  # type: ignore[call-arg]
+        return buffer_class(
             self.buffer_size,
             self.observation_space,
-            self.action_space,
+            cast(spaces.Discrete, self.action_space),
             device=self.device,
             n_envs=self.n_envs,
-            sequence_length=self.sequence_length,
+            sequence_length=cast(int, self.sequence_length),  # set by _setup_model
             burn_in=self.burn_in,
             state_shapes=self.policy.state_shapes if stores_state else (),
             **self.replay_buffer_kwargs,
@@ -243,9 +252,9 @@ class AGDQN(DQN):
                 self.policy.q_net.train(True)
                 self.policy.q_net.q_head.reset_noise()
             q_values, state_used, self._collection_state = self.policy.step(
-                obs,
+                cast(th.Tensor, obs),
                 self._collection_state,
-                episode_start,  # type: ignore[arg-type]
+                episode_start,
             )
         actions = q_values.argmax(dim=1).cpu().numpy()
         epsilon = 1.0 if self.num_timesteps < learning_starts else self.exploration_rate
@@ -274,9 +283,9 @@ class AGDQN(DQN):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        super()._store_transition(
-            _AddWithStates(replay_buffer, self._state_before_action), buffer_action, new_obs, reward, dones, infos
-        )
+        # Duck-typed: SB3 only calls the buffer's add().
+        adder = cast(ReplayBuffer, _AddWithStates(replay_buffer, self._state_before_action))
+        super()._store_transition(adder, buffer_action, new_obs, reward, dones, infos)
         # SB3's off-policy loop never updates this; the recurrent state resets from it.
         self._last_episode_starts = dones
 

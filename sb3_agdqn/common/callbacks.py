@@ -238,7 +238,8 @@ def evaluate_episodes(
     if n_episodes < 1:
         raise ValueError(f"`n_episodes` must be >= 1, got {n_episodes}")
     if not isinstance(env, VecEnv):
-        env = DummyVecEnv([lambda: Monitor(env)])  # type: ignore[list-item, return-value]
+        gym_env = env  # the lambda does not keep the narrowed type
+        env = DummyVecEnv([lambda: Monitor(gym_env)])
     gamma = float(getattr(model, "gamma", 1.0)) if gamma is None else gamma
     n_envs = env.num_envs
     targets = np.array([(n_episodes + i) // n_envs for i in range(n_envs)], dtype=np.int64)

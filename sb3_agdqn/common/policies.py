@@ -6,7 +6,7 @@ Every policy is ``encoder -> recurrent core (LSTM) -> Q head``. The policies dif
 the state handling of ``predict`` and the checkpointing live here once.
 """
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch as th
@@ -123,7 +123,8 @@ class RecurrentQNetwork(nn.Module):
     def _preprocess(self, obs: th.Tensor) -> th.Tensor:
         if obs.dtype == th.uint8 and self.normalize_images:
             return obs.float().div_(255.0)  # in place: SB3's out-of-place division costs a copy of every frame
-        return preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images).float()
+        processed = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
+        return cast(th.Tensor, processed).float()  # Box spaces: never a dict
 
     def unroll(self, observations: th.Tensor, state: RecurrentState) -> tuple[th.Tensor, RecurrentState]:
         """
@@ -150,7 +151,10 @@ class RecurrentQNetwork(nn.Module):
             # Step by step with the LSTM's own weights: torch.lstm_cell is ~5x cheaper per step than nn.LSTM's
             # oneDNN call on CPU, and gives the same result.
             lstm = self.lstm
-            weights = (lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0)
+            weights = cast(
+                tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor],
+                (lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0),
+            )
             outputs = []
             extras: RecurrentState = tuple(extra)
             for t in range(steps):
@@ -306,7 +310,7 @@ class RecurrentQPolicy(BasePolicy):
     def forward(self, obs: th.Tensor, deterministic: bool = True) -> th.Tensor:
         return self._predict(obs, deterministic)
 
-    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
+    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:  # type: ignore[override]  # Box observations only
         """Greedy actions from the initial state (feed-forward use; recurrent callers use :meth:`step`)."""
         return self.q_net(observation).argmax(dim=1)
 

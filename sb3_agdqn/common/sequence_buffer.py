@@ -17,7 +17,7 @@ be overwritten, is never a continuation of the newest one), never another env, n
 
 import warnings
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch as th
@@ -249,8 +249,10 @@ class SequenceReplayBuffer(BaseBuffer):
             store[pos] = state
         if truncated.any():
             next_obs = self._reshape_obs(next_obs)
-            for env in np.flatnonzero(truncated):
-                self.final_observations[pos * n + int(env)] = np.array(next_obs[env], dtype=self.observations.dtype)
+            for env_id in np.flatnonzero(truncated):
+                self.final_observations[pos * n + int(env_id)] = np.array(
+                    next_obs[env_id], dtype=self.observations.dtype
+                )
 
         # The previous step of an env becomes trainable once its episode is seen to go on here.
         changed_slots = [pos * n + np.arange(n)]
@@ -336,14 +338,15 @@ class SequenceReplayBuffer(BaseBuffer):
         # Trainable: its successor is known (the episode ended there, or its next step is written).
         mask = same_episode[:, :-1] & (ended[:, :-1] | same_episode[:, 1:])
 
-        obs = self._normalize_obs(self.observations[rows, col], env)  # (B, T + 1, *obs_shape), a fresh copy
+        # (B, T + 1, *obs_shape), a fresh copy
+        obs = cast(np.ndarray, self._normalize_obs(self.observations[rows, col], env))
         obs[~same_episode] = 0
         truncated = self.truncated[rows[:, :-1], col] & mask
         if truncated.any():
             batch_idx, step_idx = np.nonzero(truncated)
             slots = rows[batch_idx, step_idx] * self.n_envs + env_ids[batch_idx]
             final = np.stack([self.final_observations[int(s)] for s in slots])
-            obs[batch_idx, step_idx + 1] = self._normalize_obs(final, env)
+            obs[batch_idx, step_idx + 1] = cast(np.ndarray, self._normalize_obs(final, env))
 
         rows_t = rows[:, :-1]
         actions = np.where(mask, self.actions[rows_t, col], 0).astype(np.int64)

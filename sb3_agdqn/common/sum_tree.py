@@ -60,7 +60,7 @@ class SumTree:
         """
         return self._max_priority
 
-    def _check_indices(self, indices: np.ndarray) -> np.ndarray:
+    def _check_indices(self, indices: np.ndarray | int) -> np.ndarray:
         indices = np.asarray(indices)
         if indices.size and not np.issubdtype(indices.dtype, np.integer):
             raise TypeError(f"indices must be integers, got dtype {indices.dtype}")

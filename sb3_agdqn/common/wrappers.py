@@ -36,7 +36,7 @@ class NoVelocityObservation(gym.ObservationWrapper):
         self.observation_space = spaces.Box(
             low=space.low[self.keep],
             high=space.high[self.keep],
-            dtype=space.dtype,  # type: ignore[arg-type]
+            dtype=space.dtype,
         )
 
     def observation(self, observation: np.ndarray) -> np.ndarray:

@@ -114,7 +114,9 @@ def summarize(groups: dict[str, list[Run]], thresholds: tuple[float, ...] = (0.5
             n_timesteps=spec["n_timesteps"],
             final={m: _stat([row.get(m, math.nan) for row in final_rows], seed=100 * index + k)
                    for k, m in enumerate(TABLE_METRICS)},
-            train_wall_s=_stat([float(run.final["train_wall_s"]) for run in finished], seed=100 * index + 50),
+            train_wall_s=_stat(
+                [float(run.final["train_wall_s"]) for run in finished if run.final is not None], seed=100 * index + 50
+            ),
             reach={},
         )
         for threshold in thresholds:

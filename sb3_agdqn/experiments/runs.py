@@ -137,7 +137,7 @@ class RunLocked(RuntimeError):
 
 
 # ----------------------------------------------------------------------------------------- atomic files
-def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+def atomic_write(path: Path, write: Callable[[Path], object]) -> None:
     """
     Write ``path`` through ``write(tmp_path)`` into a temporary file next to it, flush that to disk, then
     ``os.replace`` it: readers see the old file or the new one, never a partial one; if ``write`` raises,

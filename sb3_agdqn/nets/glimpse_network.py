@@ -53,6 +53,7 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
     """
 
     uses_hidden = True
+    init_locations: th.Tensor  # registered buffer, typed for mypy
 
     def __init__(
         self,
@@ -147,6 +148,7 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         return self.gating(context, locations)
 
     def update_extra_state(self, h: th.Tensor, extra: RecurrentState) -> RecurrentState:
+        lstm_state: tuple[th.Tensor, ...]
         if self.second_lstm is None:
             emission_input, lstm_state = h, ()
         else:

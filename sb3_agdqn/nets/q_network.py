@@ -40,6 +40,9 @@ class NoisyLinear(nn.Module):
     :param sigma_0: initial noise scale; ``sigma`` starts at ``sigma_0 / sqrt(in_features)``
     """
 
+    eps_in: th.Tensor  # registered buffers, typed for mypy
+    eps_out: th.Tensor
+
     def __init__(self, in_features: int, out_features: int, sigma_0: float = 0.5) -> None:
         super().__init__()
         if in_features < 1:
@@ -137,6 +140,8 @@ class QHead(nn.Module):
     :param v_min: smallest atom of the support (C51)
     :param v_max: largest atom of the support (C51)
     """
+
+    support: th.Tensor  # registered buffer (C51 only), typed for mypy
 
     def __init__(
         self,
