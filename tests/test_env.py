@@ -81,9 +81,9 @@ def test_registered_ids(env_id, shape, moving):
 
 
 def test_info_keys_on_reset_and_step(env):
-    keys = {"flight_distance", "is_success", "collision", "position", "distance_to_finish"}
+    keys = {"flight_distance", "is_success", "collision", "collided_with", "position", "distance_to_finish"}
     _, info = env.reset(seed=1)
-    assert keys <= set(info)
+    assert keys <= set(info) and info["collided_with"] is None
     assert info["flight_distance"] == 0.0 and info["distance_to_finish"] == env.course_length
     _, _, _, _, info = env.step(FORWARD)
     assert keys <= set(info)
@@ -149,9 +149,10 @@ def test_eval_layouts_disjoint_from_train():
 def test_forward_into_obstacle_collides(env):
     env.reset(options={"layout": hand_layout([("pillar", 2.0, 0.0, 0.6, 0.6)])})
     _, r, term, trunc, info = env.step(FORWARD)
-    assert (r, term, trunc, info["collision"]) == (2.0, False, False, False)
+    assert (r, term, trunc, info["collision"], info["collided_with"]) == (2.0, False, False, False, None)
     _, r, term, trunc, info = env.step(FORWARD)
     assert r == -20.0 and term and not trunc and info["collision"] and not info["is_success"]
+    assert info["collided_with"] == "obstacle"
     # Swept: the drone (radius 0.3) stops where it touches the pillar face at x = 1.7.
     assert info["position"][0] == pytest.approx(1.4)
     assert info["flight_distance"] == pytest.approx(1.4)
@@ -163,7 +164,7 @@ def test_sideways_into_wall_collides(env):
         _, r, term, _, info = env.step(LEFT)
         assert r == -1.0 and not term and info["position"][1] == k + 1
     _, r, term, trunc, info = env.step(LEFT)
-    assert r == -20.0 and term and not trunc and info["collision"]
+    assert r == -20.0 and term and not trunc and info["collision"] and info["collided_with"] == "wall"
     assert info["position"][1] == pytest.approx(3.7)
     assert info["flight_distance"] == pytest.approx(3.7)
 
@@ -333,7 +334,7 @@ def test_dynamic_obstacles_move_and_hit():
     e = make()
     e.reset(options={"layout": hand_layout([("pillar", 1.0, 3.0, 0.4, 0.4)], velocities=[-3.0])})
     _, r, term, _, info = e.step(FORWARD)  # drone to (1, 0); the pillar then sweeps y 3 -> 0 through it
-    assert r == -20.0 and term and info["collision"]
+    assert r == -20.0 and term and info["collision"] and info["collided_with"] == "obstacle"
     e.reset(options={"layout": hand_layout([("pillar", 1.0, 3.0, 0.4, 0.4)], velocities=[0.0])})
     assert e.step(FORWARD)[1] == 2.0
     e.close()

@@ -267,6 +267,7 @@ class StepResult:
     collision: bool
     finished: bool
     moved: float  # metres actually flown this step
+    hit: str | None = None  # what the drone hit: "obstacle" or "wall" (None without a collision)
 
 
 class Flight:
@@ -295,6 +296,7 @@ class Flight:
         self.trajectory: list[tuple[float, float]] = [cast(tuple[float, float], tuple(layout.start))]
         self.collided = False
         self.finished = False
+        self.hit: str | None = None
 
     def all_boxes(self) -> np.ndarray:
         """Obstacles at their current positions plus the walls ``(M + 4, 5)``."""
@@ -311,8 +313,12 @@ class Flight:
         axis, sign = ACTION_MOVES[action]
         x, y = self.position[0], self.position[1]
         boxes = self.all_boxes()
-        frac = float(sweep_fraction(boxes, self.course.drone_radius, x, y, axis, sign).min())
+        fractions = sweep_fraction(boxes, self.course.drone_radius, x, y, axis, sign)
+        first = int(fractions.argmin())
+        frac = float(fractions[first])
         collision = frac <= 1.0
+        # Boxes are the obstacles first, then the walls (all_boxes).
+        hit = ("obstacle" if first < self.layout.n_obstacles else "wall") if collision else None
         moved = frac if collision else 1.0
         self.position[axis] += sign * moved
         self.flight_distance += moved
@@ -322,7 +328,7 @@ class Flight:
             moving = self.layout.dynamic
             obs_boxes = boxes[: self.layout.n_obstacles]
             y_new, v_new, end = advance_obstacles(self.centers[:, 1], self.velocities, self.bounds)
-            collision = bool(
+            collision = hit_by_obstacle = bool(
                 obstacle_hits_drone(
                     obs_boxes, moving, self.centers[:, 1], end, self.course.drone_radius,
                     self.position[0], self.position[1],
@@ -331,9 +337,10 @@ class Flight:
             # On a hit the obstacle is still placed at its end position; only the final frame shows it.
             self.centers[:, 1] = np.where(moving, y_new, self.centers[:, 1])
             self.velocities = v_new
+            hit = "obstacle" if hit_by_obstacle else None
         self.trajectory.append((float(self.position[0]), float(self.position[1])))
-        self.collided, self.finished = collision, finished
-        return StepResult(collision=collision, finished=finished, moved=moved)
+        self.collided, self.finished, self.hit = collision, finished, hit
+        return StepResult(collision=collision, finished=finished, moved=moved, hit=hit)
 
     @property
     def distance_to_finish(self) -> float:

@@ -292,6 +292,7 @@ class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
             "flight_distance": float(f.flight_distance),
             "is_success": bool(f.finished),
             "collision": bool(f.collided),
+            "collided_with": f.hit,
             "position": f.position.copy(),
             "distance_to_finish": f.distance_to_finish,
             "layout_index": self.layout_index,
