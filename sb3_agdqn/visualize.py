@@ -23,9 +23,7 @@ from __future__ import annotations
 
 import argparse
 import ast
-import json
 import sys
-import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -569,14 +567,6 @@ def parse_env_kwargs(pairs: Sequence[str]) -> dict[str, Any]:
     return kwargs
 
 
-def _minimal_buffer_size(path: Path) -> int:
-    """The smallest replay buffer one sequence needs (the saved one is never used for watching)."""
-    with zipfile.ZipFile(path) as archive:
-        data = json.loads(archive.read("data").decode())
-    n_envs = int(data.get("n_envs") or 1)
-    return n_envs * (int(data.get("burn_in") or 0) + int(data.get("sequence_length") or 8) + 1)
-
-
 def load_model(path: str | Path) -> AGDQN:
     """
     Load an AGDQN zip on the CPU with a minimal replay buffer.
@@ -590,7 +580,7 @@ def load_model(path: str | Path) -> AGDQN:
     if not path.is_file():
         raise FileNotFoundError(f"no model file {str(path)!r}")
     try:
-        return AGDQN.load(path, device="cpu", buffer_size=_minimal_buffer_size(path))
+        return AGDQN.load(path, device="cpu", buffer_size=AGDQN.minimal_buffer_size(path))
     except Exception as error:  # any failure means: not an AGDQN zip we can read
         raise ValueError(
             f"cannot load {str(path)!r} as an AGDQN model: {type(error).__name__}: {error}"

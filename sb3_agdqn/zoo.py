@@ -38,7 +38,6 @@ import importlib.util
 import json
 import sys
 import types
-import zipfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -300,18 +299,8 @@ class _SmallBufferLoader:
     def __init__(self, algorithm_class: type[AGDQN]) -> None:
         self.algorithm_class = algorithm_class
 
-    @staticmethod
-    def minimal_buffer_size(path: str | Path) -> int:
-        """``n_envs * (burn_in + sequence_length + 1)`` from the zip's saved data."""
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data").decode())
-        n_envs = int(data.get("n_envs") or 1)
-        sequence_length = int(data.get("sequence_length") or 8)
-        burn_in = int(data.get("burn_in") or 0)
-        return n_envs * (burn_in + sequence_length + 1)
-
     def load(self, path: str | Path, **kwargs: Any) -> AGDQN:
-        kwargs["buffer_size"] = self.minimal_buffer_size(path)
+        kwargs["buffer_size"] = AGDQN.minimal_buffer_size(path)
         return self.algorithm_class.load(path, **kwargs)
 
 
@@ -426,13 +415,15 @@ def final_evaluation(model: Any, env_id: str, env_kwargs: dict[str, Any], n_epis
         "mean_discounted_return": float(np.mean(metrics["discounted_returns"])),
         "mean_flight_distance": float(np.nanmean(metrics["flight_distance"])),
         "collision_rate": float(np.nanmean(metrics["collision"])),
+        "outcomes": {name: int(count) for name, count in zip(*np.unique(metrics["outcomes"], return_counts=True))},
     }
     (save_path / "final_eval.json").write_text(json.dumps(summary, indent=2))
     print(
         f"Final evaluation on {n_episodes} episodes of {env_id} {summary['env_kwargs']}: "
         f"success rate {summary['success_rate']:.1%}, mean return {summary['mean_return']:.2f}, "
         f"discounted return {summary['mean_discounted_return']:.2f}, "
-        f"flight distance {summary['mean_flight_distance']:.2f} m, collisions {summary['collision_rate']:.1%}"
+        f"flight distance {summary['mean_flight_distance']:.2f} m, collisions {summary['collision_rate']:.1%}; "
+        f"episode ends: {summary['outcomes']}"
     )
     return summary
 

@@ -11,7 +11,13 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_agdqn import AGDQN
-from sb3_agdqn.common.callbacks import EpisodeEvalCallback, EpisodeMetricsCallback, evaluate_episodes, summarize
+from sb3_agdqn.common.callbacks import (
+    EpisodeEvalCallback,
+    EpisodeMetricsCallback,
+    episode_outcome,
+    evaluate_episodes,
+    summarize,
+)
 
 
 class ScriptedEnv(gym.Env):
@@ -168,7 +174,8 @@ def test_evaluate_episodes_with_a_recurrent_policy_on_a_vec_env():
     env = make_vec_env(lambda: ScriptedEnv(rewards=(2.0, 2.0, 2.0, -20.0), success=False), n_envs=2)
     model = AGDQN("MlpDRQNPolicy", env, gamma=0.9, learning_starts=10_000, buffer_size=200, seed=0)
     result = evaluate_episodes(model, env, n_episodes=5)
-    assert set(result) == {"returns", "discounted_returns", "lengths", "success", "flight_distance", "collision"}
+    assert set(result) == {"returns", "discounted_returns", "lengths", "success", "flight_distance", "collision",
+                           "outcomes"}
     assert all(len(values) == 5 for values in result.values())
     np.testing.assert_allclose(result["returns"], -14.0)
     np.testing.assert_allclose(result["discounted_returns"], discounted([2, 2, 2, -20], 0.9))
@@ -176,6 +183,7 @@ def test_evaluate_episodes_with_a_recurrent_policy_on_a_vec_env():
     np.testing.assert_array_equal(result["collision"], 1.0)
     np.testing.assert_array_equal(result["success"], 0.0)
     np.testing.assert_allclose(result["flight_distance"], 6.0)
+    np.testing.assert_array_equal(result["outcomes"], "unknown")  # ScriptedEnv has no `collided_with`
 
 
 def test_evaluate_episodes_wraps_a_plain_env():
@@ -200,3 +208,43 @@ def test_eval_callback_logs_the_papers_metrics(tmp_path):
     assert float(row["eval/discounted_return"]) == pytest.approx(-17.0)
     assert float(row["eval/collision_rate"]) == 1.0
     assert float(row["eval/success_rate"]) == 0.0
+
+
+@pytest.mark.parametrize(
+    ("info", "action", "outcome"),
+    [
+        (dict(is_success=True, collided_with=None), 2, "success"),
+        (dict(is_success=False, collided_with="obstacle"), 2, "forward_into_obstacle"),
+        (dict(is_success=False, collided_with="obstacle"), 0, "sideways_into_obstacle"),
+        (dict(is_success=False, collided_with="wall"), 1, "into_wall"),
+        (dict(is_success=False, collided_with=None), 0, "time_out"),
+        (dict(is_success=False), 2, "unknown"),
+    ],
+)
+def test_episode_outcome(info, action, outcome):
+    assert episode_outcome(info, action) == outcome
+
+
+class _AlwaysForward:
+    """A stand-in model for evaluate_episodes: always action 2 (forward)."""
+
+    gamma = 0.999
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        return np.full((len(observation),), 2), state
+
+
+def test_evaluate_episodes_outcomes_on_the_uav_env():
+    import gymnasium as gym
+
+    import uav_env  # noqa: F401
+
+    env = gym.make("UAVObstacleAvoidanceSmall-v0", image_size=16, n_obstacles=10, layout_split="eval")
+    env.reset(seed=0)
+    result = evaluate_episodes(_AlwaysForward(), env, n_episodes=12)
+    outcomes = result["outcomes"]
+    assert len(outcomes) == 12
+    # Flying straight: never sideways, never into a side wall, never out of time (12 forward steps finish).
+    assert set(outcomes) <= {"success", "forward_into_obstacle"}
+    np.testing.assert_array_equal(outcomes == "success", result["success"] == 1.0)
+    np.testing.assert_array_equal(outcomes == "forward_into_obstacle", result["collision"] == 1.0)

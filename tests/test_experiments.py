@@ -11,8 +11,10 @@ import pytest
 
 pytest.importorskip("uav_env")
 
+from sb3_agdqn.common.callbacks import EPISODE_OUTCOMES
 from sb3_agdqn.experiments import build_specs, glimpse_settings, iqm, run_one, run_study, stratified_bootstrap_ci
 from sb3_agdqn.experiments.__main__ import main
+from sb3_agdqn.experiments.failures import study_failures
 from sb3_agdqn.experiments.runs import RunSpecMismatch, atomic_write, read_curve
 from sb3_agdqn.experiments.stats import bootstrap_band
 from sb3_agdqn.experiments.studies import StudyError, parse_set
@@ -198,6 +200,37 @@ def test_peers_frame_stack_and_recurrent_ppo_evaluate(tmp_path):
         assert result["status"] == "finished"
         rows = read_curve(tmp_path / spec.run_id / "curve.csv")
         assert [r["eval_step"] for r in rows] == [0, 32, 64]
+    # The failure analysis loads both peers (frame-stacked DQN, RecurrentPPO) without their full buffers.
+    result = study_failures(tmp_path, n_episodes=3, runs_root=tmp_path)
+    assert set(result["runs"]) == {"dqn/seed_0", "ppo_lstm/seed_0"}
+    assert all(sum(counts.values()) == 3 for counts in result["runs"].values())
+
+
+def test_failures_classify_every_episode_end(tiny_study, capsys):
+    root, specs, _ = tiny_study
+    assert main(["failures", "--study", "comparison", "--out", str(root), "--episodes", "4"]) == 0
+    result = json.loads((root / "failures.json").read_text())
+    assert set(result["runs"]) == {spec.run_id for spec in specs}
+    for counts in result["runs"].values():
+        assert set(counts) == set(EPISODE_OUTCOMES) and sum(counts.values()) == 4
+    forward = result["rows"]["*forward policy*"]
+    # Flying straight never turns into a wall or runs out of time; the shares of a row add up to 1.
+    assert forward["into_wall"] == forward["sideways_into_obstacle"] == forward["time_out"] == 0
+    for row in result["rows"].values():
+        assert sum(row[name] for name in EPISODE_OUTCOMES) == pytest.approx(1.0)
+    text = (root / "failures.md").read_text()
+    assert "forward into obstacle" in text and "*forward policy*" in text and "Double DQN" in text
+    assert "forward into obstacle" in capsys.readouterr().out
+
+
+def test_failures_without_models_is_a_clear_error(tmp_path, capsys):
+    run_dir = tmp_path / "runs" / "ddqn" / "seed_0"
+    run_dir.mkdir(parents=True)
+    spec = tiny_specs(["ddqn"], seeds=[0])[0]
+    (run_dir / "spec.json").write_text(json.dumps(spec.to_json()))
+    (run_dir / "curve.csv").write_text("eval_step,timesteps\n0,0\n")
+    assert main(["failures", "--out", str(tmp_path)]) == 2
+    assert "no finished run with a model.zip" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------------------------------------- report

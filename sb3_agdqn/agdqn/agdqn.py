@@ -1,8 +1,10 @@
 """AGDQN: a recurrent (sequence-replay) DQN for Stable-Baselines3 that trains AG-DQN, DARQN, DRQN and Double DQN."""
 
 import io
+import json
 import math
 import pathlib
+import zipfile
 from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
@@ -399,6 +401,20 @@ class AGDQN(DQN):
     # ----------------------------------------------------------- checkpoints
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_collection_state", "_state_before_action"]
+
+    @staticmethod
+    def minimal_buffer_size(path: str | pathlib.Path) -> int:
+        """
+        The smallest replay buffer one sequence needs, ``n_envs * (burn_in + sequence_length + 1)``, read from
+        a saved zip: pass it as ``AGDQN.load(path, buffer_size=...)`` to watch or evaluate a model without
+        allocating its full-size buffer.
+
+        :param path: the saved ``.zip``
+        """
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data").decode())
+        n_envs = int(data.get("n_envs") or 1)
+        return n_envs * (int(data.get("burn_in") or 0) + int(data.get("sequence_length") or 8) + 1)
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
         """

@@ -208,6 +208,31 @@ class EpisodeMetricsCallback(BaseCallback):
         return _columns(self.episodes)
 
 
+# How an episode ended, from its last info and action (UAV env: action 2 is forward). "unknown" where the env's
+# info has no ``collided_with`` (envs other than the UAV env).
+EPISODE_OUTCOMES = ("success", "forward_into_obstacle", "sideways_into_obstacle", "into_wall", "time_out")
+FORWARD_ACTION = 2
+
+
+def episode_outcome(info: dict[str, Any], last_action: int) -> str:
+    """
+    How an episode of the UAV env ended: one of :data:`EPISODE_OUTCOMES`, or ``"unknown"``.
+
+    :param info: the ``info`` of the episode's last step
+    :param last_action: the action of the episode's last step
+    """
+    if "collided_with" not in info:
+        return "unknown"
+    if info.get("is_success"):
+        return "success"
+    hit = info["collided_with"]
+    if hit == "wall":
+        return "into_wall"
+    if hit == "obstacle":
+        return "forward_into_obstacle" if int(last_action) == FORWARD_ACTION else "sideways_into_obstacle"
+    return "time_out"
+
+
 def _columns(records: Sequence[EpisodeRecord]) -> dict[str, np.ndarray]:
     names = list(EpisodeRecord.__dataclass_fields__)
     return {name: np.asarray([getattr(r, name) for r in records]) for name in names}
@@ -233,7 +258,8 @@ def evaluate_episodes(
     :param deterministic: greedy actions
     :param gamma: discount of the discounted return; ``None``: ``model.gamma``
     :return: arrays of length ``n_episodes``: ``returns``, ``discounted_returns``, ``lengths``, ``success``,
-        ``flight_distance``, ``collision`` (NaN where the env does not report it)
+        ``flight_distance``, ``collision`` (NaN where the env does not report it), ``outcomes`` (strings, see
+        :func:`episode_outcome`)
     """
     if n_episodes < 1:
         raise ValueError(f"`n_episodes` must be >= 1, got {n_episodes}")
@@ -246,6 +272,7 @@ def evaluate_episodes(
     counts = np.zeros(n_envs, dtype=np.int64)
     accumulator = _EpisodeAccumulator(n_envs, gamma)
     records: list[EpisodeRecord] = []
+    outcomes: list[str] = []
     observations = env.reset()
     state = None
     episode_starts = np.ones(n_envs, dtype=bool)
@@ -266,6 +293,7 @@ def evaluate_episodes(
             accumulator.add(index, float(rewards[index]))
             if dones[index]:
                 records.append(accumulator.finish(index, infos[index], steps))
+                outcomes.append(episode_outcome(infos[index], int(np.asarray(actions).reshape(-1)[index])))
                 counts[index] += 1
     columns = _columns(records)
     return {
@@ -275,6 +303,7 @@ def evaluate_episodes(
         "success": columns["success"].astype(np.float64),
         "flight_distance": columns["flight_distance"].astype(np.float64),
         "collision": columns["collision"].astype(np.float64),
+        "outcomes": np.asarray(outcomes, dtype=str),
     }
 
 

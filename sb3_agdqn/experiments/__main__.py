@@ -6,6 +6,7 @@ Command line of the experiments::
                                             [--steps 50000] [--eval-freq 2500] [--eval-episodes 20]
                                             [--image-size 64] [--set learning_starts=2000] [--out DIR]
     python -m sb3_agdqn.experiments report  --study comparison [--out DIR] [--thresholds 0.5 0.9]
+    python -m sb3_agdqn.experiments failures --study comparison [--out DIR] [--episodes 100]
 
 ``--out`` defaults to ``docs/results/<study>``; runs live in ``<out>/runs/<algo>/seed_<k>/``.
 """
@@ -16,6 +17,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from sb3_agdqn.experiments.failures import failures_markdown, study_failures
 from sb3_agdqn.experiments.report import ReportError, make_report
 from sb3_agdqn.experiments.runs import RunSpecMismatch, run_study
 from sb3_agdqn.experiments.studies import DEFAULT_ENV_ID, STUDIES, StudyError, build_specs, describe, parse_set
@@ -68,6 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--anchors", type=Path, help="JSON {policy: {metric: value}} instead of computing them")
     report.add_argument("--no-anchors", action="store_true", help="do not compute the env's anchors")
 
+    failures = commands.add_parser("failures", help="how the trained agents' evaluation episodes end")
+    failures.add_argument("--study", type=_study, default="comparison")
+    failures.add_argument("--out", type=Path, help="study folder (default docs/results/<study>)")
+    failures.add_argument("--runs", type=Path, help="runs folder (default <out>/runs)")
+    failures.add_argument("--episodes", type=_positive, default=100, help="fixed evaluation episodes per run")
+
     listing = commands.add_parser("list", help="the studies, their algorithms and configs")
     listing.add_argument("--study", type=_study, help="one study (default: all)")
     listing.add_argument("--image-size", type=_positive)
@@ -99,6 +107,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{len(results) - len(failed)}/{len(results)} runs done; report: "
                   f"python -m sb3_agdqn.experiments report --study {args.study} --out {out}")
             return 1 if failed else 0
+        if args.command == "failures":
+            result = study_failures(out, n_episodes=args.episodes, runs_root=args.runs)
+            print(failures_markdown(result))
+            return 0
         anchors = json.loads(args.anchors.read_text()) if args.anchors else None
         summary = make_report(out, runs_root=args.runs, thresholds=tuple(args.thresholds), anchors=anchors,
                               with_anchors=not args.no_anchors)

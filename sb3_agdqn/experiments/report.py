@@ -34,11 +34,12 @@ class ReportError(ValueError):
 
 @dataclass
 class Run:
-    """A saved run: its spec, its evaluation rows and its ``final.json`` (``None`` while unfinished)."""
+    """A saved run: its spec, its evaluation rows, its ``final.json`` (``None`` while unfinished), its folder."""
 
     spec: dict[str, Any]
     rows: list[dict[str, float]]
     final: dict[str, Any] | None
+    path: Path
 
 
 def load_runs(runs_root: Path) -> dict[str, list[Run]]:
@@ -55,7 +56,7 @@ def load_runs(runs_root: Path) -> dict[str, list[Run]]:
             continue
         marker = spec_path.parent / FINAL_MARKER
         final = json.loads(marker.read_text()) if marker.is_file() else None
-        groups.setdefault(spec["name"], []).append(Run(spec, rows, final))
+        groups.setdefault(spec["name"], []).append(Run(spec, rows, final, spec_path.parent))
     if not groups:
         raise ReportError(f"no runs with evaluations under {runs_root}")
     study = next(iter(groups.values()))[0].spec["study"]

@@ -1,0 +1,133 @@
+"""
+How the trained agents of a study fail: every evaluation episode's end, by kind.
+
+For each finished run with its ``model.zip``, the greedy policy flies the study's fixed unseen-layout episodes
+(the first ``n_episodes`` of them, the same for every run) and each episode is classified by
+:func:`sb3_agdqn.common.callbacks.episode_outcome`: success, forward into an obstacle (one that was in the
+camera's view), sideways into an obstacle (possibly out of view: a memory failure), into a side wall, or out
+of time. The always-forward policy on the same episodes is the reference row.
+
+    python -m sb3_agdqn.experiments failures --study comparison --out docs/results/comparison --episodes 100
+
+writes ``failures.json`` and ``failures.md`` beside the study's report. Models are not committed, so this runs
+where the study was trained.
+"""
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+from sb3_agdqn.agdqn.agdqn import AGDQN
+from sb3_agdqn.common.callbacks import EPISODE_OUTCOMES, FORWARD_ACTION, evaluate_episodes
+from sb3_agdqn.experiments.envs import make_eval_env
+from sb3_agdqn.experiments.report import ReportError, load_runs
+from sb3_agdqn.experiments.runs import algorithm_class, atomic_write_text, write_json
+
+OUTCOME_LABELS = {
+    "success": "success",
+    "forward_into_obstacle": "forward into obstacle",
+    "sideways_into_obstacle": "sideways into obstacle",
+    "into_wall": "into wall",
+    "time_out": "out of time",
+}
+
+
+class AlwaysForward:
+    """The always-forward reference policy, with the ``predict`` interface :func:`evaluate_episodes` uses."""
+
+    gamma = 0.999
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        return np.full((len(observation),), FORWARD_ACTION), state
+
+
+def load_for_evaluation(algo_class: str, path: Path) -> BaseAlgorithm:
+    """
+    Load a trained model on the CPU without its full-size replay buffer.
+
+    :param algo_class: the spec's algorithm class name (``AGDQN``, ``DQN``, ``RecurrentPPO``)
+    :param path: its ``model.zip``
+    """
+    cls = algorithm_class(algo_class)
+    kwargs: dict[str, Any] = {}
+    if issubclass(cls, AGDQN):
+        kwargs["buffer_size"] = AGDQN.minimal_buffer_size(path)
+    elif issubclass(cls, OffPolicyAlgorithm):
+        kwargs["buffer_size"] = 1
+    return cls.load(path, device="cpu", **kwargs)
+
+
+def outcome_counts(outcomes: np.ndarray) -> dict[str, int]:
+    """Episodes per outcome of :data:`EPISODE_OUTCOMES` (zero counts kept, so rows line up)."""
+    return {name: int(np.sum(outcomes == name)) for name in EPISODE_OUTCOMES}
+
+
+def study_failures(out_dir: Path, n_episodes: int = 100, runs_root: Path | None = None) -> dict[str, Any]:
+    """
+    Classify the episode ends of every finished run of a study; write ``failures.json`` and ``failures.md``.
+
+    :param out_dir: the study folder
+    :param n_episodes: evaluation episodes per run
+    :param runs_root: the runs folder (default ``out_dir / "runs"``)
+    :return: ``{"episodes": n, "rows": {label: {"seeds": k, outcome: mean share}}, "runs": {run: counts}}``
+    """
+    if n_episodes < 1:
+        raise ValueError(f"`n_episodes` must be >= 1, got {n_episodes}")
+    out_dir = Path(out_dir)
+    groups = load_runs(Path(runs_root) if runs_root else out_dir / "runs")
+    per_run: dict[str, dict[str, int]] = {}
+    rows: dict[str, dict[str, float]] = {}
+    spec: dict[str, Any] | None = None
+    for runs in groups.values():
+        shares = []
+        for run in runs:
+            model_path = run.path / "model.zip"
+            if run.final is None or not model_path.is_file():
+                continue
+            spec = run.spec
+            env = make_eval_env(spec["env_id"], spec["env_kwargs"], spec["eval_seed"], spec["frame_stack"])
+            model = load_for_evaluation(spec["algo_class"], model_path)
+            counts = outcome_counts(evaluate_episodes(model, env, n_episodes, deterministic=True)["outcomes"])
+            env.close()
+            per_run[f"{spec['name']}/seed_{spec['seed']}"] = counts
+            shares.append([counts[name] / n_episodes for name in EPISODE_OUTCOMES])
+        if shares:
+            mean = np.mean(shares, axis=0)
+            rows[runs[0].spec["label"]] = {"seeds": len(shares), **dict(zip(EPISODE_OUTCOMES, mean.tolist()))}
+    if spec is None:
+        raise ReportError(f"no finished run with a model.zip under {out_dir}; models are kept where a study ran")
+    env = make_eval_env(spec["env_id"], spec["env_kwargs"], spec["eval_seed"], 0)
+    forward = outcome_counts(evaluate_episodes(AlwaysForward(), env, n_episodes)["outcomes"])  # type: ignore[arg-type]
+    env.close()
+    rows["*forward policy*"] = {"seeds": 0, **{name: forward[name] / n_episodes for name in EPISODE_OUTCOMES}}
+    result = {"episodes": n_episodes, "env_id": spec["env_id"], "env_kwargs": spec["env_kwargs"],
+              "rows": rows, "runs": per_run}
+    write_json(out_dir / "failures.json", result)
+    atomic_write_text(out_dir / "failures.md", failures_markdown(result))
+    return result
+
+
+def failures_markdown(result: dict[str, Any]) -> str:
+    """The ``failures.md`` table: share of episodes per outcome, mean over seeds."""
+    header = "| Algorithm | seeds | " + " | ".join(OUTCOME_LABELS[name] for name in EPISODE_OUTCOMES) + " |"
+    lines = [
+        "# How the agents fail",
+        "",
+        f"Greedy policy of every finished run on the first {result['episodes']} fixed evaluation episodes of "
+        f"unseen layouts (`{result['env_id']}`, {result['env_kwargs']}); share of episodes by how they ended, "
+        "mean over seeds. *Forward into obstacle*: the obstacle was ahead, in the camera's view. *Sideways into "
+        "obstacle*: it may have been out of view (the camera looks forward). Written by `python -m "
+        "sb3_agdqn.experiments failures`.",
+        "",
+        header,
+        "|" + "---|" * (len(EPISODE_OUTCOMES) + 2),
+    ]
+    for label, row in result["rows"].items():
+        seeds = "-" if row["seeds"] == 0 else str(row["seeds"])
+        cells = " | ".join(f"{row[name]:.0%}" for name in EPISODE_OUTCOMES)
+        lines.append(f"| {label} | {seeds} | {cells} |")
+    return "\n".join(lines) + "\n"
