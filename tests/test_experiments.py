@@ -4,6 +4,7 @@ import itertools
 import json
 import math
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -15,9 +16,10 @@ from sb3_agdqn.common.callbacks import EPISODE_OUTCOMES
 from sb3_agdqn.experiments import build_specs, glimpse_settings, iqm, run_one, run_study, stratified_bootstrap_ci
 from sb3_agdqn.experiments.__main__ import main
 from sb3_agdqn.experiments.failures import study_failures
+from sb3_agdqn.experiments.report import ReportError, load_runs, study_env
 from sb3_agdqn.experiments.runs import RunSpecMismatch, atomic_write, read_curve
 from sb3_agdqn.experiments.stats import bootstrap_band
-from sb3_agdqn.experiments.studies import StudyError, parse_set
+from sb3_agdqn.experiments.studies import REPO_CONFIG_DIR, StudyError, parse_set
 
 TINY = {"*": dict(learning_starts=150, buffer_size=400, batch_size=4, target_update_interval=100)}
 
@@ -110,6 +112,31 @@ def test_studies_build_their_specs():
     assert small_kwargs["n_glimpses"] == base_kwargs["n_glimpses"]
     base_size = base.env_kwargs.get("image_size", 64)
     assert small_kwargs["glimpse_size"] == round(base_kwargs["glimpse_size"] * 36 / base_size)
+
+
+def test_every_run_of_a_study_flies_the_same_env(tmp_path):
+    specs = build_specs("comparison", seeds=[0])
+    envs = {spec.name: spec.env_kwargs for spec in specs}
+    # RecurrentPPO has no YAML: it gets the study's env (AG-DQN's entry), not the env's defaults.
+    assert all(kwargs == envs["agdqn"] for kwargs in envs.values()) and envs["ppo_lstm"]["n_obstacles"] == 10
+    config_dir = tmp_path / "conf"
+    shutil.copytree(REPO_CONFIG_DIR, config_dir)
+    drqn = config_dir / "drqn.yml"
+    drqn.write_text(drqn.read_text().replace("n_obstacles: 10", "n_obstacles: 14"))
+    with pytest.raises(StudyError, match=r"drqn .*every run of a study must fly the same env"):
+        build_specs("comparison", seeds=[0], config_dir=config_dir)
+
+
+def test_report_refuses_runs_on_different_envs(tmp_path):
+    for name, obstacles in (("ddqn", 10), ("drqn", 14)):
+        spec = tiny_specs([name], seeds=[0])[0].to_json()
+        spec["env_kwargs"]["n_obstacles"] = obstacles
+        run_dir = tmp_path / "runs" / name / "seed_0"
+        run_dir.mkdir(parents=True)
+        (run_dir / "spec.json").write_text(json.dumps(spec))
+        (run_dir / "curve.csv").write_text("eval_step,timesteps\n0,0\n")
+    with pytest.raises(ReportError, match="different envs"):
+        study_env(load_runs(tmp_path / "runs"))
 
 
 def test_bad_arguments_give_clear_errors(capsys, tmp_path):

@@ -23,7 +23,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from sb3_agdqn.agdqn.agdqn import AGDQN
 from sb3_agdqn.common.callbacks import EPISODE_OUTCOMES, FORWARD_ACTION, evaluate_episodes
 from sb3_agdqn.experiments.envs import make_eval_env
-from sb3_agdqn.experiments.report import ReportError, load_runs
+from sb3_agdqn.experiments.report import ReportError, load_runs, study_env
 from sb3_agdqn.experiments.runs import algorithm_class, atomic_write_text, write_json
 
 OUTCOME_LABELS = {
@@ -79,9 +79,9 @@ def study_failures(out_dir: Path, n_episodes: int = 100, runs_root: Path | None 
         raise ValueError(f"`n_episodes` must be >= 1, got {n_episodes}")
     out_dir = Path(out_dir)
     groups = load_runs(Path(runs_root) if runs_root else out_dir / "runs")
+    env_spec = study_env(groups)
     per_run: dict[str, dict[str, int]] = {}
     rows: dict[str, dict[str, float]] = {}
-    spec: dict[str, Any] | None = None
     for runs in groups.values():
         shares = []
         for run in runs:
@@ -98,13 +98,13 @@ def study_failures(out_dir: Path, n_episodes: int = 100, runs_root: Path | None 
         if shares:
             mean = np.mean(shares, axis=0)
             rows[runs[0].spec["label"]] = {"seeds": len(shares), **dict(zip(EPISODE_OUTCOMES, mean.tolist()))}
-    if spec is None:
+    if not per_run:
         raise ReportError(f"no finished run with a model.zip under {out_dir}; models are kept where a study ran")
-    env = make_eval_env(spec["env_id"], spec["env_kwargs"], spec["eval_seed"], 0)
+    env = make_eval_env(env_spec["env_id"], env_spec["env_kwargs"], env_spec["eval_seed"], 0)
     forward = outcome_counts(evaluate_episodes(AlwaysForward(), env, n_episodes)["outcomes"])  # type: ignore[arg-type]
     env.close()
     rows["*forward policy*"] = {"seeds": 0, **{name: forward[name] / n_episodes for name in EPISODE_OUTCOMES}}
-    result = {"episodes": n_episodes, "env_id": spec["env_id"], "env_kwargs": spec["env_kwargs"],
+    result = {"episodes": n_episodes, "env_id": env_spec["env_id"], "env_kwargs": env_spec["env_kwargs"],
               "rows": rows, "runs": per_run}
     write_json(out_dir / "failures.json", result)
     atomic_write_text(out_dir / "failures.md", failures_markdown(result))

@@ -133,6 +133,23 @@ def summarize(groups: dict[str, list[Run]], thresholds: tuple[float, ...] = (0.5
     return out
 
 
+def study_env(groups: dict[str, list[Run]]) -> dict[str, Any]:
+    """
+    The one env (id, kwargs, evaluation episodes' seed) every run of a study was evaluated on.
+
+    :raise ReportError: when the runs differ (a study mixing envs cannot share anchors or a table)
+    """
+    envs = {}
+    for runs in groups.values():
+        for run in runs:
+            env = dict(env_id=run.spec["env_id"], env_kwargs=run.spec["env_kwargs"], eval_seed=run.spec["eval_seed"])
+            envs[json.dumps(env, sort_keys=True)] = (env, f"{run.spec['name']}/seed_{run.spec['seed']}")
+    if len(envs) > 1:
+        listing = "; ".join(f"{run}: {env}" for env, run in envs.values())
+        raise ReportError(f"the runs were evaluated on different envs, so they do not compare: {listing}")
+    return next(iter(envs.values()))[0]
+
+
 def study_anchors(groups: dict[str, list[Run]], out_dir: Path) -> tuple[dict[str, Any], float]:
     """
     The env's anchors on the runs' evaluation episodes, with the most common gamma of the runs (cached in
@@ -141,7 +158,7 @@ def study_anchors(groups: dict[str, list[Run]], out_dir: Path) -> tuple[dict[str
     specs = [runs[0].spec for runs in groups.values()]
     gammas = Counter(float(s["hyperparams"].get("gamma", 0.99)) for s in specs)
     gamma = gammas.most_common(1)[0][0]
-    first = specs[0]
+    first = {**specs[0], **study_env(groups)}
     key = dict(env_id=first["env_id"], env_kwargs=first["env_kwargs"], n_episodes=first["eval_episodes"],
                gamma=gamma, eval_seed=first["eval_seed"])
     cache = out_dir / "anchors.json"

@@ -45,7 +45,7 @@ ZOO_ONLY_KEYS = ("n_timesteps", "policy", "env_kwargs", "n_envs", "frame_stack",
 FALLBACK_CONFIGS: dict[str, dict[str, Any]] = {
     # sb3-contrib's RecurrentPPO defaults except rollout size and epochs (rl-zoo's Atari-style ppo_lstm values)
     # and gamma (the study's, so the discounted returns compare).
-    "ppo_lstm": dict(n_timesteps=50_000, env_kwargs=dict(image_size=64), policy="CnnLstmPolicy", n_envs=4,
+    "ppo_lstm": dict(n_timesteps=50_000, policy="CnnLstmPolicy", n_envs=4,
                      n_steps=128, batch_size=128, n_epochs=4, learning_rate=2.5e-4, ent_coef=0.01,
                      clip_range=0.1, vf_coef=0.5, gamma=0.999),
 }
@@ -321,12 +321,19 @@ def build_specs(
     unknown = sorted(set(overrides) - {"*"} - set(chosen))
     if unknown:
         raise StudyError(f"--set names algorithm(s) {unknown} not in this run; choose from {', '.join(chosen)}")
-    if steps is None:
-        # One budget for the whole study (the same step budget for every algorithm): the reference entry's (the
-        # study's first, AG-DQN), not each config's own n_timesteps.
-        reference = _resolve(STUDIES[study][0], env_id, image_size, None, overrides, config_dir)
-        steps = reference[3]
+    # One budget and one env for the whole study: the reference entry's (the study's first, AG-DQN), not each
+    # config's own n_timesteps; a config without env_kwargs (the RecurrentPPO fallback) flies the same env.
+    reference = _resolve(STUDIES[study][0], env_id, image_size, None, overrides, config_dir)
+    steps = reference[3] if steps is None else steps
     resolved = {name: _resolve(entries[name], env_id, image_size, steps, overrides, config_dir) for name in chosen}
+    study_env = reference[2]["env_kwargs"]
+    for name, (_, source, run_env, _) in resolved.items():
+        run_env["env_kwargs"] = {**study_env, **run_env["env_kwargs"]}
+        if run_env["env_kwargs"] != study_env:
+            raise StudyError(
+                f"{name} ({source}) sets env_kwargs {run_env['env_kwargs']}, but the study's env is {study_env} "
+                f"({reference[1]}): every run of a study must fly the same env"
+            )
     specs = []
     for seed in seeds:
         for name in chosen:
