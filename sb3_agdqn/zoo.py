@@ -52,7 +52,12 @@ from torch import nn
 import sb3_agdqn
 import sb3_agdqn.common.wrappers
 from sb3_agdqn.agdqn.agdqn import AGDQN
-from sb3_agdqn.common.callbacks import EpisodeEvalCallback, EpisodeMetricsCallback, evaluate_episodes
+from sb3_agdqn.common.callbacks import (
+    AlwaysForwardPolicy,
+    EpisodeEvalCallback,
+    EpisodeMetricsCallback,
+    evaluate_episodes,
+)
 
 if TYPE_CHECKING:  # rl_zoo3 is optional and imported lazily
     from rl_zoo3.exp_manager import ExperimentManager
@@ -405,8 +410,14 @@ def final_evaluation(model: Any, env_id: str, env_kwargs: dict[str, Any], n_epis
     env = gym.make(env_id, **(env_kwargs or {}))
     env.reset(seed=12_345)  # seeds the layout draw of the eval episodes
     metrics = evaluate_episodes(model, env, n_episodes=n_episodes, deterministic=True)
+    forward = None
+    if "unknown" not in metrics["outcomes"]:
+        # UAV env: the always-forward policy on the same episodes (the reset draws layouts and appearances
+        # only, so the same seed replays them), for a paired comparison.
+        env.reset(seed=12_345)
+        forward = evaluate_episodes(AlwaysForwardPolicy(), env, n_episodes=n_episodes, gamma=float(model.gamma))
     env.close()
-    summary = {
+    summary: dict[str, Any] = {
         "env_id": env_id,
         "env_kwargs": {key: str(value) for key, value in (env_kwargs or {}).items()},
         "episodes": n_episodes,
@@ -417,6 +428,16 @@ def final_evaluation(model: Any, env_id: str, env_kwargs: dict[str, Any], n_epis
         "collision_rate": float(np.nanmean(metrics["collision"])),
         "outcomes": {name: int(count) for name, count in zip(*np.unique(metrics["outcomes"], return_counts=True))},
     }
+    if forward is not None:
+        agent_won, forward_won = metrics["success"] == 1.0, forward["success"] == 1.0
+        summary["always_forward_same_episodes"] = {
+            "success_rate": float(np.mean(forward_won)),
+            "mean_return": float(np.mean(forward["returns"])),
+            "mean_discounted_return": float(np.mean(forward["discounted_returns"])),
+            # Paired counts: episodes only the agent finished, and only always-forward finished.
+            "agent_only_successes": int(np.sum(agent_won & ~forward_won)),
+            "forward_only_successes": int(np.sum(forward_won & ~agent_won)),
+        }
     (save_path / "final_eval.json").write_text(json.dumps(summary, indent=2))
     print(
         f"Final evaluation on {n_episodes} episodes of {env_id} {summary['env_kwargs']}: "
@@ -425,6 +446,13 @@ def final_evaluation(model: Any, env_id: str, env_kwargs: dict[str, Any], n_epis
         f"flight distance {summary['mean_flight_distance']:.2f} m, collisions {summary['collision_rate']:.1%}; "
         f"episode ends: {summary['outcomes']}"
     )
+    if forward is not None:
+        paired = summary["always_forward_same_episodes"]
+        print(
+            f"Always-forward on the same episodes: success rate {paired['success_rate']:.1%}, mean return "
+            f"{paired['mean_return']:.2f}; finished by the agent only {paired['agent_only_successes']}, "
+            f"by always-forward only {paired['forward_only_successes']}"
+        )
     return summary
 
 

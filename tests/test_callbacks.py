@@ -12,6 +12,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_agdqn import AGDQN
 from sb3_agdqn.common.callbacks import (
+    AlwaysForwardPolicy,
     EpisodeEvalCallback,
     EpisodeMetricsCallback,
     episode_outcome,
@@ -225,15 +226,6 @@ def test_episode_outcome(info, action, outcome):
     assert episode_outcome(info, action) == outcome
 
 
-class _AlwaysForward:
-    """A stand-in model for evaluate_episodes: always action 2 (forward)."""
-
-    gamma = 0.999
-
-    def predict(self, observation, state=None, episode_start=None, deterministic=True):
-        return np.full((len(observation),), 2), state
-
-
 def test_evaluate_episodes_outcomes_on_the_uav_env():
     import gymnasium as gym
 
@@ -241,7 +233,7 @@ def test_evaluate_episodes_outcomes_on_the_uav_env():
 
     env = gym.make("UAVObstacleAvoidanceSmall-v0", image_size=16, n_obstacles=10, layout_split="eval")
     env.reset(seed=0)
-    result = evaluate_episodes(_AlwaysForward(), env, n_episodes=12)
+    result = evaluate_episodes(AlwaysForwardPolicy(), env, n_episodes=12)
     outcomes = result["outcomes"]
     assert len(outcomes) == 12
     # Flying straight: never sideways, never into a side wall, never out of time (12 forward steps finish).

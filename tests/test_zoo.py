@@ -146,6 +146,12 @@ def test_train_then_enjoy_uav_small_with_config_env_kwargs(tmp_path, monkeypatch
     assert final["episodes"] == 3 and 0.0 <= final["success_rate"] <= 1.0
     assert final["env_kwargs"]["layout_split"] == "eval"  # the final evaluation flies unseen layouts
     assert "Final evaluation on 3 episodes" in out
+    assert sum(final["outcomes"].values()) == 3
+    paired = final["always_forward_same_episodes"]  # the reference policy on the same 3 episodes
+    assert paired["agent_only_successes"] + paired["forward_only_successes"] <= 3
+    assert paired["agent_only_successes"] - paired["forward_only_successes"] == round(
+        3 * (final["success_rate"] - paired["success_rate"]))
+    assert "Always-forward on the same episodes" in out
     eval_table = out[out.index("| eval/") :]
     for key in ("discounted_return", "flight_distance", "success_rate", "collision_rate"):
         assert f"|    {key}" in eval_table, key

@@ -233,13 +233,23 @@ def episode_outcome(info: dict[str, Any], last_action: int) -> str:
     return "time_out"
 
 
+class AlwaysForwardPolicy:
+    """The UAV env's always-forward reference policy, with the ``predict`` interface of :func:`evaluate_episodes`."""
+
+    gamma = 0.999
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        return np.full((len(observation),), FORWARD_ACTION), state
+
+
 def _columns(records: Sequence[EpisodeRecord]) -> dict[str, np.ndarray]:
     names = list(EpisodeRecord.__dataclass_fields__)
     return {name: np.asarray([getattr(r, name) for r in records]) for name in names}
 
 
 def evaluate_episodes(
-    model: BaseAlgorithm,
+    model: "BaseAlgorithm | AlwaysForwardPolicy",
     env: gym.Env | VecEnv,
     n_episodes: int = 10,
     deterministic: bool = True,
@@ -252,7 +262,8 @@ def evaluate_episodes(
     Episodes are spread over the envs of a VecEnv as in SB3's ``evaluate_policy`` (a fixed number per env,
     so short episodes are not over-represented).
 
-    :param model: a trained model (any SB3 algorithm; recurrent ones get their state back)
+    :param model: a trained model (any SB3 algorithm; recurrent ones get their state back) or
+        :class:`AlwaysForwardPolicy`
     :param env: a gymnasium env (wrapped in a ``DummyVecEnv``) or a VecEnv
     :param n_episodes: number of episodes
     :param deterministic: greedy actions

@@ -16,7 +16,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.preprocessing import is_image_space, is_image_space_channels_first
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecFrameStack, VecTransposeImage
 
-FORWARD_ACTION = 2  # uav_env: 0 left, 1 right, 2 forward
+from sb3_agdqn.common.callbacks import FORWARD_ACTION
 
 
 def import_env_packages() -> None:

@@ -21,7 +21,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_agdqn.agdqn.agdqn import AGDQN
-from sb3_agdqn.common.callbacks import EPISODE_OUTCOMES, FORWARD_ACTION, evaluate_episodes
+from sb3_agdqn.common.callbacks import EPISODE_OUTCOMES, AlwaysForwardPolicy, evaluate_episodes
 from sb3_agdqn.experiments.envs import make_eval_env
 from sb3_agdqn.experiments.report import ReportError, load_runs, study_env
 from sb3_agdqn.experiments.runs import algorithm_class, atomic_write_text, write_json
@@ -33,16 +33,6 @@ OUTCOME_LABELS = {
     "into_wall": "into wall",
     "time_out": "out of time",
 }
-
-
-class AlwaysForward:
-    """The always-forward reference policy, with the ``predict`` interface :func:`evaluate_episodes` uses."""
-
-    gamma = 0.999
-
-    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, Any]:
-        return np.full((len(observation),), FORWARD_ACTION), state
 
 
 def load_for_evaluation(algo_class: str, path: Path) -> BaseAlgorithm:
@@ -101,7 +91,7 @@ def study_failures(out_dir: Path, n_episodes: int = 100, runs_root: Path | None 
     if not per_run:
         raise ReportError(f"no finished run with a model.zip under {out_dir}; models are kept where a study ran")
     env = make_eval_env(env_spec["env_id"], env_spec["env_kwargs"], env_spec["eval_seed"], 0)
-    forward = outcome_counts(evaluate_episodes(AlwaysForward(), env, n_episodes)["outcomes"])  # type: ignore[arg-type]
+    forward = outcome_counts(evaluate_episodes(AlwaysForwardPolicy(), env, n_episodes)["outcomes"])
     env.close()
     rows["*forward policy*"] = {"seeds": 0, **{name: forward[name] / n_episodes for name in EPISODE_OUTCOMES}}
     result = {"episodes": n_episodes, "env_id": env_spec["env_id"], "env_kwargs": env_spec["env_kwargs"],
