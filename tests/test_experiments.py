@@ -250,6 +250,27 @@ def test_failures_classify_every_episode_end(tiny_study, capsys):
     assert "forward into obstacle" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("use_emission", [False, True])
+def test_glimpse_usage_of_fixed_and_moving_glimpses(use_emission):
+    from sb3_agdqn import AGDQN
+    from sb3_agdqn.experiments.envs import make_eval_env, make_train_env
+    from sb3_agdqn.experiments.failures import glimpse_usage
+
+    env_kwargs = dict(image_size=64, n_obstacles=10)
+    policy_kwargs = dict(n_glimpses=4, glimpse_size=16, glimpse_kwargs=dict(use_emission=use_emission))
+    model = AGDQN("AGDQNPolicy", make_train_env("UAVObstacleAvoidanceSmall-v0", env_kwargs, 1, 0), buffer_size=100,
+                  seed=0, policy_kwargs=policy_kwargs)
+    usage = glimpse_usage(model, make_eval_env("UAVObstacleAvoidanceSmall-v0", env_kwargs, 0), n_episodes=3)
+    assert usage is not None
+    if not use_emission:
+        # Fixed on the initial 2x2 grid (centres at +-0.5): 16-px glimpses on 64 px miss the centre, stay inside.
+        assert usage == dict(centre_seen=0.0, padding=0.0, spread_px=0.0, moved_px=0.0)
+    else:
+        assert usage["moved_px"] > 0 and 0 <= usage["padding"] < 1 and 0 <= usage["centre_seen"] <= 1
+    drqn = AGDQN("DRQNPolicy", make_train_env("UAVObstacleAvoidanceSmall-v0", env_kwargs, 1, 0), buffer_size=100)
+    assert glimpse_usage(drqn, make_eval_env("UAVObstacleAvoidanceSmall-v0", env_kwargs, 0), 1) is None
+
+
 def test_failures_without_models_is_a_clear_error(tmp_path, capsys):
     run_dir = tmp_path / "runs" / "ddqn" / "seed_0"
     run_dir.mkdir(parents=True)

@@ -14,17 +14,19 @@ where the study was trained.
 """
 
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_agdqn.agdqn.agdqn import AGDQN
 from sb3_agdqn.common.callbacks import EPISODE_OUTCOMES, AlwaysForwardPolicy, evaluate_episodes
 from sb3_agdqn.experiments.envs import make_eval_env
 from sb3_agdqn.experiments.report import ReportError, load_runs, study_env
 from sb3_agdqn.experiments.runs import algorithm_class, atomic_write_text, write_json
+from sb3_agdqn.nets.glimpse_network import GlimpseNetworkEncoder
 
 OUTCOME_LABELS = {
     "success": "success",
@@ -51,6 +53,49 @@ def load_for_evaluation(algo_class: str, path: Path) -> BaseAlgorithm:
     return cls.load(path, device="cpu", **kwargs)
 
 
+def glimpse_usage(model: AGDQN, env: VecEnv, n_episodes: int) -> dict[str, float] | None:
+    """
+    Where a trained AG-DQN's glimpses look, over ``n_episodes`` greedy episodes (``None`` without glimpses).
+
+    :param model: the trained model
+    :param env: a one-env evaluation VecEnv
+    :param n_episodes: episodes
+    :return: ``centre_seen`` (share of steps with the image centre, the flight direction, inside a glimpse),
+        ``padding`` (mean share of a glimpse outside the image: zero padding), ``spread_px`` (std of a
+        glimpse's position across episodes at the same step, mean over steps, glimpses and axes, in pixels:
+        ~0 means the placement ignores the images) and ``moved_px`` (mean distance a glimpse moves per step)
+    """
+    encoder = model.policy.q_net.encoder
+    if not isinstance(encoder, GlimpseNetworkEncoder):
+        return None
+    height, width = encoder.image_hw
+    half = np.array([encoder.glimpse_size / width, encoder.glimpse_size / height])  # in [-1, 1] units
+    pixels = np.array([width, height]) / 2  # [-1, 1] units -> pixels
+    per_step: dict[int, list[np.ndarray]] = {}
+    centre, padding, moved = [], [], []
+    observation = cast(np.ndarray, env.reset())
+    for _ in range(n_episodes):
+        state, start, t, done = None, np.ones(1, dtype=bool), 0, False
+        locations = encoder.init_locations.numpy()
+        while not done:
+            centre.append(bool(np.any(np.all(np.abs(locations) <= half, axis=1))))
+            inside = np.clip(np.minimum(locations + half, 1) - np.maximum(locations - half, -1), 0, None) / (2 * half)
+            padding.append(float(1 - inside.prod(axis=1).mean()))
+            per_step.setdefault(t, []).append(locations)
+            action, state = model.predict(observation, state=state, episode_start=start, deterministic=True)
+            stepped, _, dones, _ = env.step(action)
+            observation = cast(np.ndarray, stepped)
+            assert state is not None
+            new, done = np.asarray(state[-1])[0], bool(dones[0])  # the glimpse centres of the next step
+            if not done:
+                moved.append(float(np.linalg.norm((new - locations) * pixels, axis=1).mean()))
+            locations, start, t = new, np.zeros(1, dtype=bool), t + 1
+    spreads = [np.stack(locs).std(axis=0) * pixels for locs in per_step.values() if len(locs) > 1]
+    nan = float("nan")
+    return dict(centre_seen=float(np.mean(centre)), padding=float(np.mean(padding)),
+                spread_px=float(np.mean(spreads)) if spreads else nan, moved_px=float(np.mean(moved)) if moved else nan)
+
+
 def outcome_counts(outcomes: np.ndarray) -> dict[str, int]:
     """Episodes per outcome of :data:`EPISODE_OUTCOMES` (zero counts kept, so rows line up)."""
     return {name: int(np.sum(outcomes == name)) for name in EPISODE_OUTCOMES}
@@ -72,6 +117,7 @@ def study_failures(out_dir: Path, n_episodes: int = 100, runs_root: Path | None 
     env_spec = study_env(groups)
     per_run: dict[str, dict[str, int]] = {}
     rows: dict[str, dict[str, float]] = {}
+    glimpses: dict[str, dict[str, float]] = {}
     for runs in groups.values():
         shares = []
         for run in runs:
@@ -82,6 +128,11 @@ def study_failures(out_dir: Path, n_episodes: int = 100, runs_root: Path | None 
             env = make_eval_env(spec["env_id"], spec["env_kwargs"], spec["eval_seed"], spec["frame_stack"])
             model = load_for_evaluation(spec["algo_class"], model_path)
             counts = outcome_counts(evaluate_episodes(model, env, n_episodes, deterministic=True)["outcomes"])
+            if isinstance(model, AGDQN):
+                env.env_method("restart")
+                usage = glimpse_usage(model, env, n_episodes)
+                if usage is not None:
+                    glimpses[f"{spec['name']}/seed_{spec['seed']}"] = usage
             env.close()
             per_run[f"{spec['name']}/seed_{spec['seed']}"] = counts
             shares.append([counts[name] / n_episodes for name in EPISODE_OUTCOMES])
@@ -95,7 +146,7 @@ def study_failures(out_dir: Path, n_episodes: int = 100, runs_root: Path | None 
     env.close()
     rows["*forward policy*"] = {"seeds": 0, **{name: forward[name] / n_episodes for name in EPISODE_OUTCOMES}}
     result = {"episodes": n_episodes, "env_id": env_spec["env_id"], "env_kwargs": env_spec["env_kwargs"],
-              "rows": rows, "runs": per_run}
+              "rows": rows, "runs": per_run, "glimpses": glimpses}
     write_json(out_dir / "failures.json", result)
     atomic_write_text(out_dir / "failures.md", failures_markdown(result))
     return result
@@ -120,4 +171,21 @@ def failures_markdown(result: dict[str, Any]) -> str:
         seeds = "-" if row["seeds"] == 0 else str(row["seeds"])
         cells = " | ".join(f"{row[name]:.0%}" for name in EPISODE_OUTCOMES)
         lines.append(f"| {label} | {seeds} | {cells} |")
+    if result.get("glimpses"):
+        lines += [
+            "",
+            "## Where the glimpses look (AG-DQN runs)",
+            "",
+            "Over the same episodes: *centre seen*, share of steps with the image centre (the flight direction) "
+            "inside a glimpse; *padding*, mean share of a glimpse outside the image; *spread*, std of a glimpse's "
+            "position across episodes at the same step (pixels; near 0 means the placement ignores the images); "
+            "*moved*, mean distance a glimpse moves per step (pixels).",
+            "",
+            "| run | success | centre seen | padding | spread (px) | moved (px) |",
+            "|---|---|---|---|---|---|",
+        ]
+        for run, usage in result["glimpses"].items():
+            success = result["runs"][run]["success"] / result["episodes"]
+            lines.append(f"| {run} | {success:.0%} | {usage['centre_seen']:.0%} | {usage['padding']:.0%} | "
+                         f"{usage['spread_px']:.1f} | {usage['moved_px']:.1f} |")
     return "\n".join(lines) + "\n"
