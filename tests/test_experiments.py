@@ -18,7 +18,7 @@ from sb3_agdqn.experiments.__main__ import main
 from sb3_agdqn.experiments.failures import study_failures
 from sb3_agdqn.experiments.report import ReportError, load_runs, study_env
 from sb3_agdqn.experiments.runs import RunSpecMismatch, atomic_write, read_curve
-from sb3_agdqn.experiments.stats import bootstrap_band
+from sb3_agdqn.experiments.stats import bootstrap_band, bootstrap_ranks, probability_of_improvement
 from sb3_agdqn.experiments.studies import REPO_CONFIG_DIR, StudyError, parse_set
 
 TINY = {"*": dict(learning_starts=150, buffer_size=400, batch_size=4, target_update_interval=100)}
@@ -73,6 +73,23 @@ def test_bootstrap_band_skips_missing_seeds():
     np.testing.assert_allclose(mean, [1.0, 2.0, 2.0])
     assert low[0] == 0.0 and high[0] == 2.0
     assert low[2] == high[2] == 2.0
+
+
+def test_bootstrap_ranks_and_probability_of_improvement_hand_values():
+    # One seed each: nothing to resample, the ranks are exact.
+    ranks = bootstrap_ranks({"a": [0.5], "b": [0.9], "c": [0.1]})
+    assert [ranks[n]["rank"] for n in "abc"] == [2.0, 1.0, 3.0]
+    assert ranks["b"]["interval"] == (1.0, 1.0) and ranks["b"]["p_best"] == 1.0 and ranks["a"]["p_best"] == 0.0
+    tied = bootstrap_ranks({"a": [0.2, 0.2], "b": [0.2]})
+    assert tied["a"]["rank"] == tied["b"]["rank"] == 1.5 and tied["a"]["p_best"] == tied["b"]["p_best"] == 0.5
+    # Overlapping seeds: the rank interval spans both places and the chances add up to 1.
+    spread = bootstrap_ranks({"a": [0.0, 1.0], "b": [0.4, 0.6]}, seed=1)
+    assert spread["a"]["interval"] == (1.0, 2.0)
+    assert spread["a"]["p_best"] + spread["b"]["p_best"] == pytest.approx(1.0)
+    assert probability_of_improvement([1, 2, 3], [0, 2, 5]) == pytest.approx(4.5 / 9)
+    assert probability_of_improvement([1.0], [1.0]) == 0.5
+    with pytest.raises(ValueError, match="at least one score"):
+        bootstrap_ranks({"a": []})
 
 
 # ----------------------------------------------------------------------------------------------- specs
@@ -287,7 +304,8 @@ def test_report_writes_plots_table_and_summary(tiny_study):
     assert main(["report", "--out", str(root)]) == 0
     text = (root / "results.md").read_text()
     for expected in ("| Double DQN | 2/2 |", "| DRQN | 2/2 |", "*random policy*", "*forward policy*",
-                     "*optimal policy*", "steps to 50% success", "![success_rate.png](success_rate.png)"):
+                     "*optimal policy*", "steps to 50% success", "![success_rate.png](success_rate.png)",
+                     "## Ranking (success rate)"):
         assert expected in text
     for name in ("discounted_return.png", "success_rate.png", "flight_distance.png", "success_rate_wallclock.png"):
         assert (root / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -298,6 +316,7 @@ def test_report_writes_plots_table_and_summary(tiny_study):
     low, high = ddqn["final"]["discounted_return"]["ci"]
     assert low <= ddqn["final"]["discounted_return"]["mean"] <= high
     assert summary["anchors"]["optimal"]["success_rate"] == 1.0
+    assert sorted(row["rank"] for row in summary["ranking"]) in ([1.0, 2.0], [1.5, 1.5])
     # Anchors from a file instead of the env.
     anchors = tmp = root / "anchors_in.json"
     tmp.write_text(json.dumps({"random": {"discounted_return": -5.0, "return": -5.0, "success_rate": 0.0,

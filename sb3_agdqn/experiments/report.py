@@ -16,7 +16,13 @@ import numpy as np
 
 from sb3_agdqn.experiments.envs import compute_anchors
 from sb3_agdqn.experiments.runs import FINAL_MARKER, atomic_write_text, read_curve, write_json
-from sb3_agdqn.experiments.stats import bootstrap_band, iqm, stratified_bootstrap_ci
+from sb3_agdqn.experiments.stats import (
+    bootstrap_band,
+    bootstrap_ranks,
+    iqm,
+    probability_of_improvement,
+    stratified_bootstrap_ci,
+)
 from sb3_agdqn.experiments.studies import STUDIES
 
 METRICS = {  # curve column -> (title, axis label)
@@ -133,6 +139,30 @@ def summarize(groups: dict[str, list[Run]], thresholds: tuple[float, ...] = (0.5
     return out
 
 
+def ranking(summary: dict[str, Any], metric: str = "success_rate") -> list[dict[str, Any]]:
+    """
+    The algorithms ranked by their mean final ``metric``, best first, with a bootstrap rank interval, the
+    chance of ranking first (:func:`bootstrap_ranks`) and P(this > the next one down) over seeds
+    (:func:`probability_of_improvement`). Algorithms without a finished run are left out.
+    """
+    scores: dict[str, np.ndarray | list[float]] = {
+        name: [float(v) for v in entry["final"][metric]["per_seed"] if not math.isnan(v)]
+        for name, entry in summary.items()}
+    scores = {name: values for name, values in scores.items() if values}
+    if not scores:
+        return []
+    ranks = bootstrap_ranks(scores, seed=7)
+    order = sorted(scores, key=lambda name: ranks[name]["rank"])
+    rows = []
+    for position, name in enumerate(order):
+        below = order[position + 1] if position + 1 < len(order) else None
+        rows.append(dict(
+            name=name, label=summary[name]["label"], mean=float(np.mean(scores[name])), **ranks[name],
+            next=below, p_above_next=None if below is None else probability_of_improvement(scores[name], scores[below]),
+        ))
+    return rows
+
+
 def study_env(groups: dict[str, list[Run]]) -> dict[str, Any]:
     """
     The one env (id, kwargs, evaluation episodes' seed) every run of a study was evaluated on.
@@ -223,7 +253,8 @@ def _cell(stat: dict[str, Any], digits: int = 2) -> str:
 
 
 def markdown(summary: dict[str, Any], anchors: dict[str, Any], gamma: float, meta: dict[str, Any],
-             figures: list[str], thresholds: tuple[float, ...]) -> str:
+             figures: list[str], thresholds: tuple[float, ...],
+             summary_ranking: list[dict[str, Any]] | None = None) -> str:
     """``results.md``: setup, final-value table, speed table, anchors, figures."""
     lines = [f"# Study `{meta['study']}`", ""]
     lines += [f"Env `{meta['env_id']}` with {meta['env_kwargs']}; evaluation every {meta['eval_freq']} steps on "
@@ -244,6 +275,19 @@ def markdown(summary: dict[str, Any], anchors: dict[str, Any], gamma: float, met
         lines.append(
             f"| *{name} policy* | - | {_fmt(values['discounted_return'])} | - | {_fmt(values['success_rate'])} | - | "
             f"{_fmt(values['flight_distance'])} | {_fmt(values['collision_rate'])} |")
+    if summary_ranking:
+        lines += ["", "## Ranking (success rate)", "",
+                  "Rank of the mean final success rate (1 = best; ties share the average rank), its 95% bootstrap "
+                  "interval and the chance of ranking first (seeds resampled within each algorithm, 2,000 "
+                  "resamples), and P(row > the next row) over seed pairs (rliable's probability of improvement; "
+                  "0.5 = no evidence either way). Few seeds: a wide interval means the order is not settled.", "",
+                  "| Algorithm | success rate | rank | rank 95% interval | P(rank 1) | P(> next row) |",
+                  "|---|---|---|---|---|---|"]
+        for ranked in summary_ranking:
+            low, high = ranked["interval"]
+            above = "-" if ranked["p_above_next"] is None else f"{ranked['p_above_next']:.2f}"
+            lines.append(f"| {ranked['label']} | {ranked['mean']:.2f} | {ranked['rank']:g} | [{low:g}, {high:g}] | "
+                         f"{ranked['p_best']:.2f} | {above} |")
     lines += ["", "## Speed", ""]
     head = "| Algorithm | steps | train wall-clock per run (s) |"
     for t in thresholds:
@@ -301,7 +345,9 @@ def make_report(
     figures = plot_curves(groups, anchors, out_dir)
     first = next(iter(groups.values()))[0].spec
     meta = {k: first[k] for k in ("study", "env_id", "env_kwargs", "eval_freq", "eval_episodes", "eval_seed")}
-    atomic_write_text(out_dir / "results.md", markdown(summary, anchors, gamma, meta, figures, thresholds))
-    data = dict(meta=meta, anchors=anchors, anchors_gamma=gamma, algorithms=summary, figures=figures)
+    ranked = ranking(summary)
+    atomic_write_text(out_dir / "results.md", markdown(summary, anchors, gamma, meta, figures, thresholds, ranked))
+    data = dict(meta=meta, anchors=anchors, anchors_gamma=gamma, algorithms=summary, figures=figures,
+                ranking=ranked)
     write_json(out_dir / "summary.json", data)
     return data

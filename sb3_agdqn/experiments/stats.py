@@ -95,3 +95,57 @@ def bootstrap_band(
         low[point], high[point] = stratified_bootstrap_ci(column, n_resamples=n_resamples,
                                                           confidence=confidence, seed=seed + point)
     return mean, low, high
+
+
+def _average_ranks(values: np.ndarray) -> np.ndarray:
+    """Rank 1 = the largest value; ties share the average of their ranks (last axis)."""
+    greater = (values[..., None, :] > values[..., :, None]).sum(axis=-1)
+    equal = (values[..., None, :] == values[..., :, None]).sum(axis=-1)
+    return 1.0 + greater + (equal - 1) / 2.0
+
+
+def bootstrap_ranks(
+    scores: dict[str, np.ndarray | list[float]], n_resamples: int = 2000, confidence: float = 0.95, seed: int = 0
+) -> dict[str, dict[str, float | tuple[float, float]]]:
+    """
+    The algorithms' rank by mean score (1 = best) with a bootstrap interval: the seeds of each algorithm are
+    resampled with replacement (independently per algorithm), the means re-ranked, and the ranks' percentiles
+    taken.
+
+    :param scores: per algorithm its per-seed scores (at least one each, no NaN)
+    :param n_resamples: bootstrap resamples
+    :param confidence: coverage of the rank interval
+    :param seed: seed of the resampling
+    :return: per algorithm ``rank`` (of the observed means), ``interval`` (low, high) and ``p_best`` (share of
+        resamples ranking it first, ties shared)
+    """
+    names = list(scores)
+    data = [np.asarray(scores[name], dtype=np.float64).ravel() for name in names]
+    if any(d.size == 0 or np.isnan(d).any() for d in data):
+        raise ValueError("every algorithm needs at least one score and no NaN")
+    rng = np.random.default_rng(seed)
+    means = np.stack([d[rng.integers(0, d.size, size=(n_resamples, d.size))].mean(axis=1) for d in data], axis=1)
+    ranks = _average_ranks(means)
+    observed = _average_ranks(np.array([d.mean() for d in data]))
+    tail = 100.0 * (1.0 - confidence) / 2.0
+    out: dict[str, dict[str, float | tuple[float, float]]] = {}
+    for k, name in enumerate(names):
+        low, high = np.percentile(ranks[:, k], [tail, 100.0 - tail])
+        leaders = ranks == ranks.min(axis=1, keepdims=True)  # a tie for first shares the win
+        share = leaders[:, k] / leaders.sum(axis=1)
+        out[name] = dict(rank=float(observed[k]), interval=(float(low), float(high)), p_best=float(share.mean()))
+    return out
+
+
+def probability_of_improvement(x: np.ndarray | list[float], y: np.ndarray | list[float]) -> float:
+    """
+    P(X > Y) over the seeds of two algorithms (rliable's probability of improvement for one task): the share
+    of seed pairs where ``x`` beats ``y``, ties counting one half (the Mann-Whitney U statistic / (n m)).
+
+    :param x: per-seed scores of the first algorithm
+    :param y: per-seed scores of the second
+    """
+    a, b = np.asarray(x, dtype=np.float64).ravel(), np.asarray(y, dtype=np.float64).ravel()
+    if a.size == 0 or b.size == 0:
+        raise ValueError("both algorithms need at least one score")
+    return float(((a[:, None] > b[None, :]) + 0.5 * (a[:, None] == b[None, :])).mean())
