@@ -36,6 +36,7 @@ import contextlib
 import importlib
 import importlib.util
 import json
+import math
 import sys
 import types
 from collections.abc import Callable, Iterator, Sequence
@@ -426,17 +427,19 @@ def final_evaluation(model: Any, env_id: str, env_kwargs: dict[str, Any], n_epis
         "mean_discounted_return": float(np.mean(metrics["discounted_returns"])),
         "mean_flight_distance": float(np.nanmean(metrics["flight_distance"])),
         "collision_rate": float(np.nanmean(metrics["collision"])),
-        "outcomes": {name: int(count) for name, count in zip(*np.unique(metrics["outcomes"], return_counts=True))},
+        "outcomes": {str(name): int(count) for name, count in zip(*np.unique(metrics["outcomes"], return_counts=True))},
     }
     if forward is not None:
         agent_won, forward_won = metrics["success"] == 1.0, forward["success"] == 1.0
+        agent_only, forward_only = int(np.sum(agent_won & ~forward_won)), int(np.sum(forward_won & ~agent_won))
         summary["always_forward_same_episodes"] = {
             "success_rate": float(np.mean(forward_won)),
             "mean_return": float(np.mean(forward["returns"])),
             "mean_discounted_return": float(np.mean(forward["discounted_returns"])),
             # Paired counts: episodes only the agent finished, and only always-forward finished.
-            "agent_only_successes": int(np.sum(agent_won & ~forward_won)),
-            "forward_only_successes": int(np.sum(forward_won & ~agent_won)),
+            "agent_only_successes": agent_only,
+            "forward_only_successes": forward_only,
+            "mcnemar_exact_p": mcnemar_exact_p(agent_only, forward_only),
         }
     (save_path / "final_eval.json").write_text(json.dumps(summary, indent=2))
     print(
@@ -451,9 +454,25 @@ def final_evaluation(model: Any, env_id: str, env_kwargs: dict[str, Any], n_epis
         print(
             f"Always-forward on the same episodes: success rate {paired['success_rate']:.1%}, mean return "
             f"{paired['mean_return']:.2f}; finished by the agent only {paired['agent_only_successes']}, "
-            f"by always-forward only {paired['forward_only_successes']}"
+            f"by always-forward only {paired['forward_only_successes']} (exact McNemar p = "
+            f"{paired['mcnemar_exact_p']:.2g})"
         )
     return summary
+
+
+def mcnemar_exact_p(b: int, c: int) -> float:
+    """
+    Two-sided exact McNemar test of paired successes: ``b`` episodes only the first policy finished, ``c`` only
+    the second; the p-value of ``min(b, c)`` or fewer under Binomial(b + c, 1/2), doubled (1.0 when b + c = 0).
+
+    :param b: discordant pairs won by the first policy
+    :param c: discordant pairs won by the second
+    """
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, k) for k in range(min(b, c) + 1)) / 2**n
+    return float(min(1.0, 2 * tail))
 
 
 def _pop_final_eval(argv: list[str]) -> list[str]:

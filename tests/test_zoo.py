@@ -151,7 +151,8 @@ def test_train_then_enjoy_uav_small_with_config_env_kwargs(tmp_path, monkeypatch
     assert paired["agent_only_successes"] + paired["forward_only_successes"] <= 3
     assert paired["agent_only_successes"] - paired["forward_only_successes"] == round(
         3 * (final["success_rate"] - paired["success_rate"]))
-    assert "Always-forward on the same episodes" in out
+    assert "Always-forward on the same episodes" in out and 0 < paired["mcnemar_exact_p"] <= 1
+
     eval_table = out[out.index("| eval/") :]
     for key in ("discounted_return", "flight_distance", "success_rate", "collision_rate"):
         assert f"|    {key}" in eval_table, key
@@ -270,3 +271,10 @@ def test_missing_policy_falls_back_to_the_keys_default(tmp_path, monkeypatch, ca
     with pytest.raises(ValueError, match="MlpPolicy"):
         zoo.main(["train", "--algo", "ddqn", "--env", "CartPole-v1", "-conf", str(path), "-n", "10", "-f", "logs",
                   "--eval-freq", "-1"])  # fmt: skip
+
+
+def test_mcnemar_exact_p_hand_values():
+    assert zoo.mcnemar_exact_p(0, 0) == 1.0
+    assert zoo.mcnemar_exact_p(18, 2) == pytest.approx(2 * (1 + 20 + 190) / 2**20)
+    assert zoo.mcnemar_exact_p(2, 18) == zoo.mcnemar_exact_p(18, 2)
+    assert zoo.mcnemar_exact_p(3, 3) == 1.0
