@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
+import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
@@ -112,6 +113,7 @@ def study_failures(out_dir: Path, n_episodes: int = 100, runs_root: Path | None 
     """
     if n_episodes < 1:
         raise ValueError(f"`n_episodes` must be >= 1, got {n_episodes}")
+    th.set_num_threads(1)  # batch-1 inference: more threads only spin against the training runs beside it
     out_dir = Path(out_dir)
     groups = load_runs(Path(runs_root) if runs_root else out_dir / "runs")
     env_spec = study_env(groups)
