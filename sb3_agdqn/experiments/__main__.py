@@ -17,6 +17,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+import torch as th
+
 from sb3_agdqn.experiments.failures import failures_markdown, study_failures
 from sb3_agdqn.experiments.report import ReportError, make_report
 from sb3_agdqn.experiments.runs import RunSpecMismatch, run_study
@@ -108,6 +110,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"python -m sb3_agdqn.experiments report --study {args.study} --out {out}")
             return 1 if failed else 0
         if args.command == "failures":
+            th.set_num_threads(1)  # batch-1 inference; more threads spin against training runs beside it
             result = study_failures(out, n_episodes=args.episodes, runs_root=args.runs)
             print(failures_markdown(result))
             return 0

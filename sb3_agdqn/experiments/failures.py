@@ -10,14 +10,14 @@ of time. The always-forward policy on the same episodes is the reference row.
     python -m sb3_agdqn.experiments failures --study comparison --out docs/results/comparison --episodes 100
 
 writes ``failures.json`` and ``failures.md`` beside the study's report. Models are not committed, so this runs
-where the study was trained.
+where the study was trained. The command uses one torch thread: batch-1 inference gains nothing from more, and
+they spin against training runs on the same cores (over an hour instead of 92 s beside two of them).
 """
 
 from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
-import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
@@ -109,11 +109,11 @@ def study_failures(out_dir: Path, n_episodes: int = 100, runs_root: Path | None 
     :param out_dir: the study folder
     :param n_episodes: evaluation episodes per run
     :param runs_root: the runs folder (default ``out_dir / "runs"``)
-    :return: ``{"episodes": n, "rows": {label: {"seeds": k, outcome: mean share}}, "runs": {run: counts}}``
+    :return: ``{"episodes": n, "rows": {label: {"seeds": k, outcome: mean share}}, "runs": {run: counts},
+        "glimpses": {run: glimpse_usage(...)}}`` (AG-DQN runs only in ``glimpses``)
     """
     if n_episodes < 1:
         raise ValueError(f"`n_episodes` must be >= 1, got {n_episodes}")
-    th.set_num_threads(1)  # batch-1 inference: more threads only spin against the training runs beside it
     out_dir = Path(out_dir)
     groups = load_runs(Path(runs_root) if runs_root else out_dir / "runs")
     env_spec = study_env(groups)
