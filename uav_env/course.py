@@ -264,10 +264,13 @@ def obstacle_hits_drone(
 class StepResult:
     """Outcome of one :meth:`Flight.step`."""
 
-    collision: bool
+    hit: str | None  # what the drone hit: "obstacle" or "wall"; None without a collision
     finished: bool
     moved: float  # metres actually flown this step
-    hit: str | None = None  # what the drone hit: "obstacle" or "wall" (None without a collision)
+
+    @property
+    def collision(self) -> bool:
+        return self.hit is not None
 
 
 class Flight:
@@ -294,9 +297,8 @@ class Flight:
         self.t = 0
         self.flight_distance = 0.0
         self.trajectory: list[tuple[float, float]] = [cast(tuple[float, float], tuple(layout.start))]
-        self.collided = False
         self.finished = False
-        self.hit: str | None = None
+        self.hit: str | None = None  # what the episode ended on: "obstacle", "wall" or None
 
     def all_boxes(self) -> np.ndarray:
         """Obstacles at their current positions plus the walls ``(M + 4, 5)``."""
@@ -316,19 +318,18 @@ class Flight:
         fractions = sweep_fraction(boxes, self.course.drone_radius, x, y, axis, sign)
         first = int(fractions.argmin())
         frac = float(fractions[first])
-        collision = frac <= 1.0
         # Boxes are the obstacles first, then the walls (all_boxes).
-        hit = ("obstacle" if first < self.layout.n_obstacles else "wall") if collision else None
-        moved = frac if collision else 1.0
+        hit = None if frac > 1.0 else "obstacle" if first < self.layout.n_obstacles else "wall"
+        moved = 1.0 if hit is None else frac
         self.position[axis] += sign * moved
         self.flight_distance += moved
         self.t += 1
-        finished = (not collision) and self.position[0] >= self.course.finish_x - 1e-9
-        if not (collision or finished) and self.layout.dynamic.any():
+        finished = hit is None and self.position[0] >= self.course.finish_x - 1e-9
+        if hit is None and not finished and self.layout.dynamic.any():
             moving = self.layout.dynamic
             obs_boxes = boxes[: self.layout.n_obstacles]
             y_new, v_new, end = advance_obstacles(self.centers[:, 1], self.velocities, self.bounds)
-            collision = hit_by_obstacle = bool(
+            hit_by_obstacle = bool(
                 obstacle_hits_drone(
                     obs_boxes, moving, self.centers[:, 1], end, self.course.drone_radius,
                     self.position[0], self.position[1],
@@ -339,8 +340,13 @@ class Flight:
             self.velocities = v_new
             hit = "obstacle" if hit_by_obstacle else None
         self.trajectory.append((float(self.position[0]), float(self.position[1])))
-        self.collided, self.finished, self.hit = collision, finished, hit
-        return StepResult(collision=collision, finished=finished, moved=moved, hit=hit)
+        self.finished, self.hit = finished, hit
+        return StepResult(hit=hit, finished=finished, moved=moved)
+
+    @property
+    def collided(self) -> bool:
+        """The episode ended on a collision."""
+        return self.hit is not None
 
     @property
     def distance_to_finish(self) -> float:

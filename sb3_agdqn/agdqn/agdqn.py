@@ -38,16 +38,9 @@ class _AddWithStates:
     def __init__(self, buffer: SequenceReplayBuffer, states: tuple[np.ndarray, ...]) -> None:
         self.buffer, self.states = buffer, states
 
-    def add(
-        self,
-        obs: np.ndarray,
-        next_obs: np.ndarray,
-        action: np.ndarray,
-        reward: np.ndarray,
-        done: np.ndarray,
-        infos: list[dict[str, Any]],
-    ) -> None:
-        self.buffer.add(obs, next_obs, action, reward, done, infos, states=self.states)
+    def add(self, *args: Any) -> None:
+        # SB3 passes exactly the six positional arguments before `states`; mypy cannot see that through *args.
+        self.buffer.add(*args, states=self.states)  # type: ignore[misc]
 
 
 class AGDQN(DQN):

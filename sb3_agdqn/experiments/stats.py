@@ -128,11 +128,12 @@ def bootstrap_ranks(
     ranks = _average_ranks(means)
     observed = _average_ranks(np.array([d.mean() for d in data]))
     tail = 100.0 * (1.0 - confidence) / 2.0
+    leaders = ranks == ranks.min(axis=1, keepdims=True)  # a tie for first shares the win
+    wins = leaders / leaders.sum(axis=1, keepdims=True)
     out: dict[str, dict[str, float | tuple[float, float]]] = {}
     for k, name in enumerate(names):
         low, high = np.percentile(ranks[:, k], [tail, 100.0 - tail])
-        leaders = ranks == ranks.min(axis=1, keepdims=True)  # a tie for first shares the win
-        share = leaders[:, k] / leaders.sum(axis=1)
+        share = wins[:, k]
         out[name] = dict(rank=float(observed[k]), interval=(float(low), float(high)), p_best=float(share.mean()))
     return out
 
