@@ -7,6 +7,9 @@ Command line of the experiments::
                                             [--image-size 64] [--set learning_starts=2000] [--out DIR]
     python -m sb3_agdqn.experiments report  --study comparison [--out DIR] [--thresholds 0.5 0.9]
     python -m sb3_agdqn.experiments failures --study comparison [--out DIR] [--episodes 100]
+    python -m sb3_agdqn.experiments ceiling --encoders drqn cnn --seeds 0 1 2 [--env-set fov=120] [--out DIR]
+                                            [--iterations 8] [--layouts 300] [--grad-steps 300] [--workers 2]
+    python -m sb3_agdqn.experiments ceiling-report --out DIR
 
 ``--out`` defaults to ``docs/results/<study>``; runs live in ``<out>/runs/<algo>/seed_<k>/``.
 """
@@ -19,6 +22,7 @@ from pathlib import Path
 
 import torch as th
 
+from sb3_agdqn.experiments.ceiling import ENCODERS, CeilingError, CeilingSpec, parse_env_set, run_ceilings, summarize
 from sb3_agdqn.experiments.failures import failures_markdown, study_failures
 from sb3_agdqn.experiments.report import ReportError, make_report
 from sb3_agdqn.experiments.runs import RunSpecMismatch, run_study
@@ -78,6 +82,21 @@ def build_parser() -> argparse.ArgumentParser:
     failures.add_argument("--runs", type=Path, help="runs folder (default <out>/runs)")
     failures.add_argument("--episodes", type=_positive, default=100, help="fixed evaluation episodes per run")
 
+    ceiling = commands.add_parser("ceiling", help="imitation (DAgger) of the layout solver: the task's ceiling")
+    ceiling.add_argument("--encoders", nargs="+", default=list(ENCODERS), help=f"from {', '.join(ENCODERS)}")
+    ceiling.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    ceiling.add_argument("--env", default=DEFAULT_ENV_ID, help="env id (and zoo YAML entry)")
+    ceiling.add_argument("--env-set", nargs="+", default=[], metavar="KEY=VALUE",
+                         help="env keyword arguments on top of the zoo entry's (YAML values): the task variant")
+    ceiling.add_argument("--iterations", type=_positive, default=8, help="DAgger iterations")
+    ceiling.add_argument("--layouts", type=_positive, default=300, help="train layouts flown per iteration")
+    ceiling.add_argument("--grad-steps", type=_positive, default=300, help="gradient steps per iteration")
+    ceiling.add_argument("--eval-episodes", type=_positive, default=100, help="unseen layouts of the final test")
+    ceiling.add_argument("--workers", type=_positive, default=1, help="parallel runs (one torch thread each)")
+    ceiling.add_argument("--out", type=Path, default=Path("docs/results/ceiling"), help="output folder")
+    ceiling_report = commands.add_parser("ceiling-report", help="table and summary.json of a ceiling folder")
+    ceiling_report.add_argument("--out", type=Path, default=Path("docs/results/ceiling"))
+
     listing = commands.add_parser("list", help="the studies, their algorithms and configs")
     listing.add_argument("--study", type=_study, help="one study (default: all)")
     listing.add_argument("--image-size", type=_positive)
@@ -92,6 +111,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "list":
             for study in [args.study] if args.study else list(STUDIES):
                 print(describe(study, image_size=args.image_size, env_id=args.env))
+            return 0
+        if args.command == "ceiling":
+            specs = [CeilingSpec(encoder=e, seed=s, env_id=args.env, env_overrides=parse_env_set(args.env_set),
+                                 iterations=args.iterations, layouts_per_iteration=args.layouts,
+                                 grad_steps=args.grad_steps, eval_episodes=args.eval_episodes)
+                     for e in args.encoders for s in args.seeds]
+            run_ceilings(specs, args.out, workers=args.workers)
+            print((args.out / "results.md").read_text())
+            return 0
+        if args.command == "ceiling-report":
+            summarize(args.out)
+            print((args.out / "results.md").read_text())
             return 0
         out = args.out or Path("docs/results") / args.study
         if args.command == "compare":
@@ -119,7 +150,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                               with_anchors=not args.no_anchors)
         print(f"wrote {out / 'results.md'}, {out / 'summary.json'} and {', '.join(summary['figures'])}")
         return 0
-    except (StudyError, ReportError, RunSpecMismatch, ValueError) as error:
+    except (StudyError, ReportError, RunSpecMismatch, CeilingError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
 
