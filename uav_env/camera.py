@@ -40,10 +40,17 @@ class Scene:
     :param course: hall geometry.
     :param image_size: (height, width) of camera images.
     :param fov_deg: horizontal field of view of the camera.
+    :param camera_height: camera height above the drone (m); with ``camera_back`` it makes a chase camera.
+    :param camera_back: camera distance behind the drone (m).
+    :param camera_pitch: downward tilt of the camera (degrees).
     """
 
-    def __init__(self, course: Course, image_size: tuple[int, int], fov_deg: float = 90.0) -> None:
+    def __init__(self, course: Course, image_size: tuple[int, int], fov_deg: float = 90.0,
+                 camera_height: float = 0.0, camera_back: float = 0.0, camera_pitch: float = 0.0) -> None:
         self.course = course
+        self.camera_offset = (-float(camera_back), float(camera_height))
+        pitch = math.radians(camera_pitch)
+        self.camera_direction = (math.cos(pitch), -math.sin(pitch))  # (forward, up) of the optical axis
         self.height, self.width = image_size
         self.client = p.connect(p.DIRECT)
         self._closed = False
@@ -215,8 +222,9 @@ class Scene:
 
         :return: fresh ``(H, W, 3)`` uint8 array.
         """
-        z = self.course.altitude
-        view = p.computeViewMatrix((x, y, z), (x + 1.0, y, z), (0, 0, 1), physicsClientId=self.client)
+        (dx, dz), (fx, fz) = self.camera_offset, self.camera_direction
+        ex, ez = x + dx, self.course.altitude + dz
+        view = p.computeViewMatrix((ex, y, ez), (ex + fx, y, ez + fz), (0, 0, 1), physicsClientId=self.client)
         out = p.getCameraImage(
             self.width, self.height, view, self.projection, shadow=0, renderer=p.ER_TINY_RENDERER,
             flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=self.client, **self._light,

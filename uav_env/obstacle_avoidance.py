@@ -50,6 +50,9 @@ DEFAULTS: dict[str, Any] = dict(
     max_steps=20,
     drone_radius=0.3,
     fov=90.0,
+    camera_height=0.0,
+    camera_back=0.0,
+    camera_pitch=0.0,
 )
 
 
@@ -127,6 +130,11 @@ class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
     :param max_steps: step budget every generated layout is solvable in (default 20; match the time limit).
     :param drone_radius: horizontal radius of the drone in metres, in (0, 0.49] (default 0.3).
     :param fov: horizontal field of view of the camera in degrees, in [30, 150] (default 90).
+    :param camera_height: camera height above the drone in metres, in [0, 1.4] (default 0: the drone's eye;
+        the hall is 3 m high and the drone flies at 1.5 m).
+    :param camera_back: camera distance behind the drone in metres, in [0, 3] (default 0). With
+        ``camera_height`` and ``camera_pitch`` it makes a chase camera that also sees beside the drone.
+    :param camera_pitch: downward tilt of the camera in degrees, in [0, 80] (default 0: level).
     :param render_mode: ``None`` or ``"rgb_array"`` (the camera view).
     """
 
@@ -171,7 +179,10 @@ class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
         h, w = self.image_size
         self.observation_space = spaces.Box(0, 255, (h, w, 3), dtype=np.uint8)
         self.action_space = spaces.Discrete(3)
-        self.scene = Scene(self.course, self.image_size, fov_deg=fov)
+        camera = dict(camera_height=_float("camera_height", cfg["camera_height"], 0.0, 1.4),
+                      camera_back=_float("camera_back", cfg["camera_back"], 0.0, 3.0),
+                      camera_pitch=_float("camera_pitch", cfg["camera_pitch"], 0.0, 80.0))
+        self.scene = Scene(self.course, self.image_size, fov_deg=fov, **camera)
         self.layout: Layout | None = None
         self.layout_index: int | None = None
         self._flight: Flight | None = None

@@ -113,11 +113,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(describe(study, image_size=args.image_size, env_id=args.env))
             return 0
         if args.command == "ceiling":
-            specs = [CeilingSpec(encoder=e, seed=s, env_id=args.env, env_overrides=parse_env_set(args.env_set),
+            ceiling_specs = [CeilingSpec(encoder=e, seed=s, env_id=args.env, env_overrides=parse_env_set(args.env_set),
                                  iterations=args.iterations, layouts_per_iteration=args.layouts,
                                  grad_steps=args.grad_steps, eval_episodes=args.eval_episodes)
                      for e in args.encoders for s in args.seeds]
-            run_ceilings(specs, args.out, workers=args.workers)
+            run_ceilings(ceiling_specs, args.out, workers=args.workers)
             print((args.out / "results.md").read_text())
             return 0
         if args.command == "ceiling-report":

@@ -27,7 +27,7 @@ from sb3_agdqn.common.policies import RecurrentQPolicy
 from sb3_agdqn.experiments.envs import import_env_packages
 from sb3_agdqn.experiments.runs import write_json
 from sb3_agdqn.experiments.stats import stratified_bootstrap_ci
-from sb3_agdqn.experiments.studies import DEFAULT_ENV_ID, StudyError, load_entry
+from sb3_agdqn.experiments.studies import DEFAULT_ENV_ID, load_entry
 
 # encoder name -> zoo config key whose policy (and policy_kwargs) is imitated
 ENCODERS: dict[str, str] = {"agdqn": "agdqn", "darqn": "darqn", "drqn": "drqn", "cnn": "ddqn"}
@@ -167,7 +167,7 @@ class Imitation:
             loss.backward()
             th.nn.utils.clip_grad_norm_(self.q_net.parameters(), 10.0)
             self.optimizer.step()
-            losses.append(float(loss))
+            losses.append(float(loss.detach()))
         return float(np.mean(losses[-50:]))
 
     def evaluate(self, n_episodes: int) -> dict[str, float]:

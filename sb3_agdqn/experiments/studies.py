@@ -14,6 +14,9 @@ only the RecurrentPPO peer, which has no YAML, uses :data:`FALLBACK_CONFIGS` (``
 - ``glimpses`` (Table 2, Figs. 6-8, 10): AG-DQN with the six glimpse settings scaled to the image, keeping
   the coverages 8 / 32 / 48 % (:func:`glimpse_settings`).
 - ``extensions`` (Fig. 9): AG-DQN alone, with dueling, PER, noisy nets, C51, each alone, and all together.
+- ``crosscheck``: the training loop against SB3's. The feed-forward ``CnnPolicy`` path of :class:`sb3_agdqn.AGDQN`
+  with ``double_q=False`` and SB3's ``DQN("CnnPolicy")``, with identical hyperparameters (Double DQN's, with SB3's
+  linear exploration schedule) on the same env, one frame per observation: the two must learn alike.
 """
 
 import copy
@@ -62,6 +65,8 @@ DERIVED_FROM_AGDQN: dict[str, dict[str, Any]] = {
 GLIMPSE_ONLY_KWARGS = ("n_glimpses", "glimpse_size", "glimpse_kwargs")
 
 PER_KWARGS = dict(alpha=0.6, beta=0.4, beta_increment=1e-4, min_priority=1e-3)  # Table 1
+# SB3's DQN has only the linear epsilon schedule and plain (non-double) targets: our side takes the same.
+CROSSCHECK_OVERRIDES: dict[str, Any] = dict(double_q=False, exploration_decay="linear", exploration_fraction=0.3)
 C51_KWARGS = dict(n_atoms=51, v_min=-40.0, v_max=40.0)  # UAV returns lie in about [-39, 32]
 
 
@@ -100,6 +105,11 @@ STUDIES: dict[str, list[StudyEntry]] = {
         StudyEntry("ppo_lstm", "RecurrentPPO (sb3-contrib)", "ppo_lstm", algo_class="RecurrentPPO"),
     ],
     "glimpses": _glimpse_entries(),
+    "crosscheck": [
+        StudyEntry("ours", "AGDQN CnnPolicy, double_q=False", "ddqn", overrides=CROSSCHECK_OVERRIDES),
+        StudyEntry("sb3", "SB3 DQN CnnPolicy", "dqn", algo_class="DQN",
+                   overrides={"frame_stack": 0, "exploration_fraction": CROSSCHECK_OVERRIDES["exploration_fraction"]}),
+    ],
     "extensions": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
         StudyEntry("dueling", "AG-DQN + dueling", "agdqn", overrides={"policy_kwargs": {"dueling": True}}),
