@@ -88,7 +88,7 @@ def make_policy(encoder: str, observation_space: gym.Space, action_space: gym.Sp
     kwargs.pop("optimizer_kwargs", None)  # imitation uses plain Adam
     policy_class = AGDQN.policy_aliases[config["policy"]]
     policy = policy_class(observation_space, action_space, lambda _: learning_rate, **kwargs)  # type: ignore[call-arg]
-    return policy  # type: ignore[return-value]
+    return policy
 
 
 @dataclass
