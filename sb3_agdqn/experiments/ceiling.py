@@ -15,7 +15,7 @@ import json
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -87,8 +87,8 @@ def make_policy(encoder: str, observation_space: gym.Space, action_space: gym.Sp
     kwargs = dict(config.get("policy_kwargs") or {})
     kwargs.pop("optimizer_kwargs", None)  # imitation uses plain Adam
     policy_class = AGDQN.policy_aliases[config["policy"]]
-    policy = policy_class(observation_space, action_space, lambda _: learning_rate, **kwargs)  # type: ignore[call-arg]
-    return policy
+    policy = policy_class(observation_space, action_space, lambda _: learning_rate, **kwargs)
+    return cast(RecurrentQPolicy, policy)
 
 
 @dataclass
