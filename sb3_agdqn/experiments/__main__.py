@@ -8,7 +8,7 @@ Command line of the experiments::
     python -m sb3_agdqn.experiments report  --study comparison [--out DIR] [--thresholds 0.5 0.9]
     python -m sb3_agdqn.experiments failures --study comparison [--out DIR] [--episodes 100]
     python -m sb3_agdqn.experiments ceiling --encoders drqn cnn --seeds 0 1 2 [--env-set fov=120] [--out DIR]
-                                            [--iterations 8] [--layouts 300] [--grad-steps 300] [--workers 2]
+                                            [--iterations 6] [--layouts 250] [--grad-steps 250] [--workers 2]
     python -m sb3_agdqn.experiments ceiling-report --out DIR
 
 ``--out`` defaults to ``docs/results/<study>``; runs live in ``<out>/runs/<algo>/seed_<k>/``.
@@ -88,9 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
     ceiling.add_argument("--env", default=DEFAULT_ENV_ID, help="env id (and zoo YAML entry)")
     ceiling.add_argument("--env-set", nargs="+", default=[], metavar="KEY=VALUE",
                          help="env keyword arguments on top of the zoo entry's (YAML values): the task variant")
-    ceiling.add_argument("--iterations", type=_positive, default=8, help="DAgger iterations")
-    ceiling.add_argument("--layouts", type=_positive, default=300, help="train layouts flown per iteration")
-    ceiling.add_argument("--grad-steps", type=_positive, default=300, help="gradient steps per iteration")
+    ceiling.add_argument("--iterations", type=_positive, default=6, help="DAgger iterations")
+    ceiling.add_argument("--layouts", type=_positive, default=250, help="train layouts flown per iteration")
+    ceiling.add_argument("--grad-steps", type=_positive, default=250, help="gradient steps per iteration")
     ceiling.add_argument("--eval-episodes", type=_positive, default=100, help="unseen layouts of the final test")
     ceiling.add_argument("--workers", type=_positive, default=1, help="parallel runs (one torch thread each)")
     ceiling.add_argument("--out", type=Path, default=Path("docs/results/ceiling"), help="output folder")

@@ -60,11 +60,11 @@ class CeilingSpec:
     seed: int = 0
     env_id: str = DEFAULT_ENV_ID
     env_overrides: dict[str, Any] = field(default_factory=dict)
-    iterations: int = 8
-    layouts_per_iteration: int = 300
-    grad_steps: int = 300
+    iterations: int = 6
+    layouts_per_iteration: int = 250
+    grad_steps: int = 250
     batch_size: int = 16
-    learning_rate: float = 1e-3
+    learning_rate: float = 3e-4  # 1e-3 stalls at the action prior (probe: DRQN, 2k expert states)
     beta: float = 0.5
     eval_episodes: int = 100
 
