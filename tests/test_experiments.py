@@ -332,3 +332,21 @@ def test_report_line_survives_a_result_without_timings(capsys):
     result = {"run": "ddqn/seed_1", "status": "skipped", "num_timesteps": 20000, "train_wall_s": None}
     assert _report(result, verbose=1) is result
     assert "skipped ddqn/seed_1: 20000 steps, 0s" in capsys.readouterr().out
+
+
+def test_crosscheck_and_recipe_studies():
+    """The SB3 cross-check differs only in the library; each recipe entry changes exactly its own lever."""
+    ours, sb3 = build_specs("crosscheck", seeds=[0])
+    assert (ours.algo_class, sb3.algo_class, ours.policy, sb3.policy) == ("AGDQN", "DQN", "CnnPolicy", "CnnPolicy")
+    assert ours.frame_stack == sb3.frame_stack == 0 and ours.env_kwargs == sb3.env_kwargs
+    assert ours.hyperparams["double_q"] is False and ours.hyperparams["exploration_decay"] == "linear"
+    shared = set(sb3.hyperparams)
+    assert {k: ours.hyperparams[k] for k in shared} == sb3.hyperparams
+    recipe = {s.name: s.hyperparams for s in build_specs("recipe", seeds=[0])}
+    base = recipe.pop("drqn")
+    changed = {name: sorted(k for k in set(h) | set(base) if h.get(k) != base.get(k)) for name, h in recipe.items()}
+    assert changed == {
+        "episodes": ["burn_in", "replay_buffer_kwargs", "sequence_length", "start_state"],
+        "nstep3": ["n_steps"], "rr4": ["train_freq"], "polyak": ["target_update_interval", "tau"],
+        "batch32": ["batch_size"],
+    }

@@ -14,6 +14,9 @@ only the RecurrentPPO peer, which has no YAML, uses :data:`FALLBACK_CONFIGS` (``
 - ``glimpses`` (Table 2, Figs. 6-8, 10): AG-DQN with the six glimpse settings scaled to the image, keeping
   the coverages 8 / 32 / 48 % (:func:`glimpse_settings`).
 - ``extensions`` (Fig. 9): AG-DQN alone, with dueling, PER, noisy nets, C51, each alone, and all together.
+- ``recipe``: the shared levers of recurrent DQN at small budgets, each alone on DRQN (the fastest recurrent key):
+  whole episodes replayed from their true initial state (instead of stored-state windows), 3-step returns, four
+  times the replay ratio, Polyak target averaging, a larger batch.
 - ``crosscheck``: the training loop against SB3's. The feed-forward ``CnnPolicy`` path of :class:`sb3_agdqn.AGDQN`
   with ``double_q=False`` and SB3's ``DQN("CnnPolicy")``, with identical hyperparameters (Double DQN's, with SB3's
   linear exploration schedule) on the same env, one frame per observation: the two must learn alike.
@@ -65,6 +68,10 @@ DERIVED_FROM_AGDQN: dict[str, dict[str, Any]] = {
 GLIMPSE_ONLY_KWARGS = ("n_glimpses", "glimpse_size", "glimpse_kwargs")
 
 PER_KWARGS = dict(alpha=0.6, beta=0.4, beta_increment=1e-4, min_priority=1e-3)  # Table 1
+# Episodes last at most 20 steps: sequences of 20 aligned on episode starts are whole episodes, replayed from the
+# policy's initial state (R2D2's "zero start" without its staleness problem: nothing is stored or stale).
+WHOLE_EPISODES: dict[str, Any] = dict(sequence_length=20, burn_in=0, start_state="zero",
+                                      replay_buffer_kwargs={"episode_aligned": True})
 # SB3's DQN has only the linear epsilon schedule and plain (non-double) targets: our side takes the same.
 CROSSCHECK_OVERRIDES: dict[str, Any] = dict(double_q=False, exploration_decay="linear", exploration_fraction=0.3)
 C51_KWARGS = dict(n_atoms=51, v_min=-40.0, v_max=40.0)  # UAV returns lie in about [-39, 32]
@@ -105,6 +112,15 @@ STUDIES: dict[str, list[StudyEntry]] = {
         StudyEntry("ppo_lstm", "RecurrentPPO (sb3-contrib)", "ppo_lstm", algo_class="RecurrentPPO"),
     ],
     "glimpses": _glimpse_entries(),
+    "recipe": [
+        StudyEntry("drqn", "DRQN (zoo config)", "drqn"),
+        StudyEntry("episodes", "DRQN, whole episodes from the true start", "drqn", overrides=WHOLE_EPISODES),
+        StudyEntry("nstep3", "DRQN, 3-step returns", "drqn", overrides={"n_steps": 3}),
+        StudyEntry("rr4", "DRQN, train_freq 1 (4x replay ratio)", "drqn", overrides={"train_freq": 1}),
+        StudyEntry("polyak", "DRQN, Polyak tau 0.005", "drqn",
+                   overrides={"tau": 0.005, "target_update_interval": 1}),
+        StudyEntry("batch32", "DRQN, batch 32", "drqn", overrides={"batch_size": 32}),
+    ],
     "crosscheck": [
         StudyEntry("ours", "AGDQN CnnPolicy, double_q=False", "ddqn", overrides=CROSSCHECK_OVERRIDES),
         StudyEntry("sb3", "SB3 DQN CnnPolicy", "dqn", algo_class="DQN",
