@@ -349,3 +349,26 @@ class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
         if self._flight is None:
             raise RuntimeError("call reset() before reading position")
         return self._flight.position.copy()
+
+    # pygame 2 key codes (SDL2 keycodes) of the arrow keys, so the mapping needs no pygame import.
+    KEY_LEFT, KEY_RIGHT, KEY_UP = 1073741904, 1073741903, 1073741906
+
+    def get_keys_to_action(self) -> dict[tuple[int, ...], int]:
+        """
+        Keyboard mapping for :func:`gymnasium.utils.play.play`: left arrow / ``a`` -> 0 (left), right arrow /
+        ``d`` -> 1 (right), up arrow / ``w`` -> 2 (forward).
+
+        The env has no no-op action, so play it turn-based (``wait_on_player=True``); with play's default
+        ``wait_on_player=False`` it steps ``noop`` (default 0, *left*) every frame no key is pressed.
+        See docs/environment.md.
+
+        :return: pygame key-code tuples -> actions
+        """
+        return {
+            (self.KEY_LEFT,): 0,
+            (ord("a"),): 0,
+            (self.KEY_RIGHT,): 1,
+            (ord("d"),): 1,
+            (self.KEY_UP,): 2,
+            (ord("w"),): 2,
+        }
