@@ -42,6 +42,8 @@ def test_key_codes_are_pygames():
     assert ord("a") == pygame.K_a and ord("d") == pygame.K_d and ord("w") == pygame.K_w
 
 
+# gymnasium's play module tries matplotlib's TkAgg backend at import and warns "matplotlib is not installed".
+@pytest.mark.filterwarnings("ignore:.*matplotlib is not installed:UserWarning")
 def test_play_turn_based_steps_only_on_keys(monkeypatch):
     """gymnasium's ``play`` (dummy video driver): a press of 'up' is one forward step, no key is no step."""
     pygame = pytest.importorskip("pygame")
