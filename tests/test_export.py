@@ -49,9 +49,9 @@ def exported(request, tmp_path_factory):
     env.close()
 
 
-def test_episode_parity(exported):
-    """A whole episode: same actions and states as ``policy.predict``, same Q-values in all three runtimes."""
-    policy, env, model, onnx_paths, ts_paths = exported
+def check_episode(model: AGDQN, env: gym.Env, onnx_paths: dict, ts_paths: dict, seed: int = 3) -> int:
+    """Fly one episode: same actions and states as ``policy.predict``, same Q-values in all three runtimes."""
+    recurrent = model.policy.is_recurrent
     session = ort.InferenceSession(str(onnx_paths["model"]), providers=["CPUExecutionProvider"])
     scripted = th.jit.load(str(ts_paths["model"]))
     eager = ExportableQPolicy(model.policy.q_net)
@@ -59,7 +59,7 @@ def test_episode_parity(exported):
     ts_state = [th.as_tensor(v) for v in np.load(ts_paths["initial_state"]).values()]
     assert len(onnx_state) == len(model.policy.q_net.state_shapes)
 
-    obs, _ = env.reset(seed=3)
+    obs, _ = env.reset(seed=seed)
     state, episode_start, done, steps = None, np.ones((1,), dtype=bool), False, 0
     eager_state = list(model.policy.q_net.initial_state(1))
     while not done and steps < 40:
@@ -74,7 +74,7 @@ def test_episode_parity(exported):
         np.testing.assert_allclose(q_ts.numpy(), q_eager.numpy(), atol=ATOL)
         np.testing.assert_allclose(q_onnx, q_eager.numpy(), atol=ATOL)
         assert int(q_eager.argmax()) == int(q_ts.argmax()) == int(q_onnx.argmax()) == int(action)
-        if policy in RECURRENT_POLICIES:
+        if recurrent:
             assert state is not None
             for ref, ts_s, onnx_s in zip(state, ts_state, onnx_out):
                 np.testing.assert_allclose(ts_s.numpy(), ref, atol=ATOL)
@@ -83,7 +83,23 @@ def test_episode_parity(exported):
             assert state is None and not onnx_out and not ts_state
         obs, _, terminated, truncated, _ = env.step(action)
         done, episode_start, steps = terminated or truncated, np.zeros((1,), dtype=bool), steps + 1
-    assert steps >= 1
+    return steps
+
+
+def test_episode_parity(exported):
+    policy, env, model, onnx_paths, ts_paths = exported
+    assert model.policy.is_recurrent == (policy in RECURRENT_POLICIES)
+    assert check_episode(model, env, onnx_paths, ts_paths) >= 1
+
+
+@pytest.mark.parametrize("head", [dict(n_atoms=51), dict(dueling=True), dict(noisy=True)])
+def test_episode_parity_heads(tmp_path, head):
+    """C51 (expected Q-values), dueling and noisy (mean weights) heads export too."""
+    env = gym.make("CartPole-v1")
+    model = make_model("MlpDRQNPolicy", env, **head)
+    onnx_paths = export_policy(model.policy.q_net, tmp_path / "p.onnx", "onnx")
+    ts_paths = export_policy(model.policy.q_net, tmp_path / "p.pt", "torchscript")
+    assert check_episode(model, env, onnx_paths, ts_paths, seed=0) >= 1
 
 
 def test_initial_state_and_metadata(exported):
