@@ -1,0 +1,46 @@
+"""pyproject.toml: the core install runs the quick-start, `[all]` holds every extra, torch's floor is SB3's."""
+
+import re
+from importlib.metadata import requires
+from pathlib import Path
+
+import pytest
+
+tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+
+PYPROJECT = Path(__file__).resolve().parents[1] / "pyproject.toml"
+
+
+def _name(requirement: str) -> str:
+    return re.split(r"[<>=!~;\[ ]", requirement, maxsplit=1)[0].strip().lower().replace("_", "-")
+
+
+def _torch_floor(requirements: list[str]) -> tuple[int, ...]:
+    torch = next(r for r in requirements if _name(r) == "torch" and "extra ==" not in r)
+    floor = re.search(r">=\s*([0-9.]+)", torch)
+    assert floor is not None, torch
+    return tuple(int(part) for part in floor.group(1).split("."))
+
+
+@pytest.fixture(scope="module")
+def project() -> dict:
+    with open(PYPROJECT, "rb") as file:
+        return tomllib.load(file)["project"]
+
+
+def test_core_has_the_progress_bar(project):
+    """``model.learn(progress_bar=True)`` of the README quick-start needs tqdm and rich."""
+    core = {_name(r) for r in project["dependencies"]}
+    assert {"tqdm", "rich"} <= core
+
+
+def test_all_includes_every_extra(project):
+    extras = project["optional-dependencies"]
+    (self_reference,) = [r for r in extras["all"] if _name(r) == "sb3-agdqn"]
+    included = set(re.search(r"\[(.*)\]", self_reference).group(1).split(","))
+    assert included == set(extras) - {"all"}
+
+
+def test_torch_floor_is_stable_baselines3s(project):
+    sb3_requirements = requires("stable-baselines3") or []
+    assert _torch_floor(project["dependencies"]) == _torch_floor(sb3_requirements)
