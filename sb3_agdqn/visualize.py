@@ -35,9 +35,9 @@ import numpy as np
 import torch as th
 
 from sb3_agdqn.agdqn.agdqn import AGDQN
-from sb3_agdqn.nets.encoders import DARQNEncoder
-from sb3_agdqn.nets.glimpse import glimpse_theta
-from sb3_agdqn.nets.glimpse_network import GlimpseNetworkEncoder
+from sb3_agdqn.nets.agdqn.encoder import GlimpseNetworkEncoder
+from sb3_agdqn.nets.agdqn.spatial_transformer import glimpse_theta
+from sb3_agdqn.nets.baselines.darqn import DARQNEncoder
 
 VIDEO_EXTENSIONS = (".gif", ".mp4")
 UAV_ACTION_NAMES = ("left", "right", "forward")

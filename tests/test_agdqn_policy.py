@@ -9,8 +9,8 @@ from helpers import CountingEnv, make_image_env, policy_kwargs_for
 from stable_baselines3.common.envs import FakeImageEnv
 
 from sb3_agdqn import AGDQN, AGDQNPolicy
-from sb3_agdqn.nets.glimpse import glimpse_coverage, initial_locations
-from sb3_agdqn.nets.glimpse_network import GlimpseNetworkEncoder
+from sb3_agdqn.nets.agdqn.encoder import GlimpseNetworkEncoder
+from sb3_agdqn.nets.agdqn.spatial_transformer import glimpse_coverage, initial_locations
 
 IMAGE = 36  # px; small policy: 4 glimpses of 8x8, LSTM1 32, LSTM2 16
 K, H1, H2 = 4, 32, 16

@@ -7,11 +7,12 @@ import torch as th
 import torch.nn.functional as F
 from torch.utils.flop_counter import FlopCounterMode
 
-from sb3_agdqn.nets.attention import GlimpseAttention, SoftAttention, flatten_feature_map
-from sb3_agdqn.nets.emission import EmissionNetwork
-from sb3_agdqn.nets.extraction import ExtractionNetwork
-from sb3_agdqn.nets.gating import GatingMechanism
-from sb3_agdqn.nets.glimpse import SpatialTransformer, glimpse_coverage, initial_locations
+from sb3_agdqn.nets.agdqn.attention import GlimpseAttention
+from sb3_agdqn.nets.agdqn.emission import EmissionNetwork
+from sb3_agdqn.nets.agdqn.extraction import ExtractionNetwork
+from sb3_agdqn.nets.agdqn.gating import GatingMechanism
+from sb3_agdqn.nets.agdqn.spatial_transformer import SpatialTransformer, glimpse_coverage, initial_locations
+from sb3_agdqn.nets.baselines.darqn import SoftAttention, flatten_feature_map
 
 TABLE2 = [(16, 16), (64, 16), (96, 16), (4, 32), (16, 32), (24, 32)]  # (n_glimpses, glimpse_size)
 

@@ -8,7 +8,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sb3_agdqn.common.distributional import categorical_loss, categorical_projection
-from sb3_agdqn.nets.q_network import NoisyLinear, QHead
+from sb3_agdqn.nets.q_head import NoisyLinear, QHead
 
 FEATURES, ACTIONS = 12, 3
 

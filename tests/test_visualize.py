@@ -9,7 +9,7 @@ from helpers import policy_kwargs_for
 
 import uav_env  # noqa: F401  (registers the ids)
 from sb3_agdqn import AGDQN
-from sb3_agdqn.nets.glimpse import SpatialTransformer
+from sb3_agdqn.nets.agdqn.spatial_transformer import SpatialTransformer
 from sb3_agdqn.visualize import (
     draw_glimpses,
     draw_heatmap,

@@ -21,10 +21,11 @@ from torch.nn import functional as F
 
 from sb3_agdqn.agdqn.policies import POLICY_ALIASES
 from sb3_agdqn.common.distributional import categorical_loss, categorical_projection
-from sb3_agdqn.common.policies import RecurrentQNetwork, RecurrentQPolicy
+from sb3_agdqn.common.policies import RecurrentQPolicy
 from sb3_agdqn.common.sequence_buffer import PrioritizedSequenceReplayBuffer, SequenceReplayBuffer
 from sb3_agdqn.common.targets import n_step_targets, take_actions, take_steps
 from sb3_agdqn.common.type_aliases import RecurrentState, SequenceSamples
+from sb3_agdqn.nets.core import RecurrentQNetwork
 
 SelfAGDQN = TypeVar("SelfAGDQN", bound="AGDQN")
 

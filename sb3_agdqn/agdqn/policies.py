@@ -20,9 +20,11 @@ from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, NatureCNN
 from stable_baselines3.common.type_aliases import Schedule
 
-from sb3_agdqn.common.policies import RecurrentEncoder, RecurrentQPolicy
-from sb3_agdqn.nets.encoders import DARQNEncoder, FrameEncoder
-from sb3_agdqn.nets.glimpse_network import GlimpseNetworkEncoder
+from sb3_agdqn.common.policies import RecurrentQPolicy
+from sb3_agdqn.nets.agdqn.encoder import GlimpseNetworkEncoder
+from sb3_agdqn.nets.baselines.darqn import DARQNEncoder
+from sb3_agdqn.nets.baselines.drqn import FrameEncoder
+from sb3_agdqn.nets.core import RecurrentEncoder
 
 
 class DRQNPolicy(RecurrentQPolicy):

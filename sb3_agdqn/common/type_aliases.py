@@ -4,8 +4,8 @@ from typing import NamedTuple
 
 import torch as th
 
-# A recurrent state is a tuple of tensors whose first dimension is the batch:
-# (h, c) for DRQN/DARQN, (h1, c1, h2, c2, locations) for AG-DQN, () for feed-forward policies.
+# A recurrent state as the buffer sees it: a tuple of tensors whose first dimension is the batch. The same
+# alias as sb3_agdqn.nets.core.RecurrentState, restated so that the buffers import no network.
 RecurrentState = tuple[th.Tensor, ...]
 
 

@@ -27,7 +27,7 @@ from sb3_agdqn.common.callbacks import EPISODE_OUTCOMES, AlwaysForwardPolicy, ev
 from sb3_agdqn.experiments.envs import make_eval_env
 from sb3_agdqn.experiments.report import ReportError, load_runs, study_env
 from sb3_agdqn.experiments.runs import algorithm_class, atomic_write_text, write_json
-from sb3_agdqn.nets.glimpse_network import GlimpseNetworkEncoder
+from sb3_agdqn.nets.agdqn.encoder import GlimpseNetworkEncoder
 
 OUTCOME_LABELS = {
     "success": "success",

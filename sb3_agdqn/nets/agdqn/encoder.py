@@ -1,0 +1,157 @@
+"""
+AG-DQN's encoder (paper Fig. 3): the Glimpse Network (Spatial Transformer, Extraction Network, Attention
+Mechanism, Gating Mechanism) and the attention-control loop that moves the glimpses (second LSTM and
+Emission Network). The first LSTM and the Q-Network are the shared core and head of
+:class:`sb3_agdqn.nets.core.RecurrentQNetwork`.
+
+Per step t, with the state (h1, c1, h2, c2, L_t):
+    glimpses = SpatialTransformer(image_t, L_t)              K glimpses of g x g pixels
+    f        = ExtractionNetwork(glimpses)                    shared over the K glimpses
+    context  = GlimpseAttention(f, h1_{t-1})                  multi-head attention across glimpses
+    g_t      = GatingMechanism(context, L_t)
+    h1, c1   = LSTM1(g_t)                                     -> Q-Network, and attention at t+1
+    h2, c2   = LSTM2(h1)
+    L_{t+1}  = EmissionNetwork(h2)                            Tanh, in [-1, 1]^2
+"""
+
+from collections.abc import Sequence
+
+import torch as th
+from gymnasium import spaces
+from torch import nn
+
+from sb3_agdqn.nets.agdqn.attention import GlimpseAttention
+from sb3_agdqn.nets.agdqn.emission import EmissionNetwork
+from sb3_agdqn.nets.agdqn.extraction import ExtractionNetwork
+from sb3_agdqn.nets.agdqn.gating import GatingMechanism
+from sb3_agdqn.nets.agdqn.spatial_transformer import SpatialTransformer, glimpse_coverage, initial_locations
+from sb3_agdqn.nets.core import RecurrentEncoder, RecurrentState
+
+
+class GlimpseNetworkEncoder(RecurrentEncoder):
+    """
+    :param observation_space: channel-first image space (any size, aspect ratio and channel count)
+    :param hidden_dim: size of LSTM1's hidden state (the attention's condition)
+    :param n_glimpses: K, the number of glimpses per step
+    :param glimpse_size: g, the side of a glimpse in image pixels
+    :param glimpse_features_dim: output size of the Extraction Network per glimpse
+    :param extraction_channels: channels of the Extraction Network's convolution/max-pool pairs
+    :param extraction_first_stride: stride of the Extraction Network's first convolution. The default 2
+        keeps AG-DQN cheaper than DRQN (16 glimpses of 32x32 on 227x227: 24.5 M MACs for the Extraction
+        Network instead of 98 M with stride 1, against 80.8 M for NatureCNN; see docs/architecture.md)
+    :param attention_dim: size of the attention's reduced tokens and context vector
+    :param n_heads: heads of the multi-head attention
+    :param gating_hidden_dim: hidden size of the gating streams
+    :param features_dim: size of g_t, the input of LSTM1
+    :param second_lstm_size: hidden size of LSTM2
+    :param emission_net_arch: hidden layers of the Emission Network
+    :param use_attention: ablation switch: False replaces multi-head attention by a mean over glimpses
+    :param use_gating: ablation switch: False removes the sigmoid gates
+    :param use_emission: ablation switch: False keeps the glimpses at the fixed initial layout
+    :param use_second_lstm: ablation switch: False feeds the Emission Network from LSTM1 directly
+    """
+
+    uses_hidden = True
+    init_locations: th.Tensor  # registered buffer, typed for mypy
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        hidden_dim: int,
+        n_glimpses: int = 16,
+        glimpse_size: int = 32,
+        glimpse_features_dim: int = 128,
+        extraction_channels: Sequence[int] = (32, 64),
+        extraction_first_stride: int = 2,
+        attention_dim: int = 128,
+        n_heads: int = 4,
+        gating_hidden_dim: int = 128,
+        features_dim: int = 256,
+        second_lstm_size: int = 128,
+        emission_net_arch: Sequence[int] = (128,),
+        use_attention: bool = True,
+        use_gating: bool = True,
+        use_emission: bool = True,
+        use_second_lstm: bool = True,
+    ) -> None:
+        if n_glimpses < 1:
+            raise ValueError(f"`n_glimpses` must be >= 1, got {n_glimpses}")
+        if glimpse_size < 1:
+            raise ValueError(f"`glimpse_size` must be >= 1, got {glimpse_size}")
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 3:
+            raise ValueError(
+                f"`observation_space` must be a channel-first image Box (C, H, W) for the Glimpse Network, "
+                f"got {observation_space}"
+            )
+        super().__init__(features_dim)
+        n_channels, height, width = observation_space.shape
+        if glimpse_size > min(height, width):
+            raise ValueError(
+                f"`glimpse_size` ({glimpse_size}) must not exceed the image's smaller side ({min(height, width)}); "
+                f"the image is {height}x{width}"
+            )
+        self.n_glimpses = n_glimpses
+        self.glimpse_size = glimpse_size
+        self.image_hw = (height, width)
+        self.coverage = glimpse_coverage(n_glimpses, glimpse_size, (height, width))
+        self.use_emission = use_emission
+        self.use_second_lstm = use_second_lstm
+        self.spatial_transformer = SpatialTransformer(glimpse_size)
+        self.extraction = ExtractionNetwork(
+            n_channels,
+            glimpse_size,
+            features_dim=glimpse_features_dim,
+            channels=tuple(extraction_channels),
+            first_stride=extraction_first_stride,
+        )
+        self.attention = GlimpseAttention(
+            glimpse_features_dim, hidden_dim, embed_dim=attention_dim, n_heads=n_heads, use_attention=use_attention
+        )
+        self.gating = GatingMechanism(
+            attention_dim, n_glimpses, hidden_dim=gating_hidden_dim, out_dim=features_dim, use_gating=use_gating
+        )
+        self.register_buffer("init_locations", initial_locations(n_glimpses, (height, width)).float())
+        self.second_lstm = nn.LSTMCell(hidden_dim, second_lstm_size) if use_second_lstm else None
+        self.second_lstm_size = second_lstm_size
+        emission_input = second_lstm_size if use_second_lstm else hidden_dim
+        self.emission = EmissionNetwork(
+            emission_input, n_glimpses, net_arch=tuple(emission_net_arch), init_locations=self.init_locations
+        )
+        # Attention weights of the latest step (B, K), for the visualiser.
+        self.last_attention_weights: th.Tensor | None = None
+
+    def extra_state_shapes(self) -> tuple[tuple[int, ...], ...]:
+        locations = (self.n_glimpses, 2)
+        if self.second_lstm is None:
+            return (locations,)
+        return ((self.second_lstm_size,), (self.second_lstm_size,), locations)
+
+    def initial_extra_state(self, batch_size: int, device: th.device) -> RecurrentState:
+        locations = self.init_locations.to(device).expand(batch_size, -1, -1).clone()
+        if self.second_lstm is None:
+            return (locations,)
+        zeros = th.zeros(batch_size, self.second_lstm_size, device=device)
+        return (zeros, zeros.clone(), locations)
+
+    def attend(self, encoded: th.Tensor, h_prev: th.Tensor | None, extra: RecurrentState) -> th.Tensor:
+        assert h_prev is not None, "the Attention Mechanism needs LSTM1's previous hidden state"
+        locations = extra[-1]
+        batch = encoded.shape[0]
+        glimpses = self.spatial_transformer(encoded, locations)  # (B, K, C, g, g)
+        # channels_last: on CPU, max-pool over NCHW maps is ~10x slower than over NHWC ones (it dominated
+        # the step); the convolutions keep the layout and Flatten still reads in (C, h, w) order.
+        glimpses = glimpses.flatten(0, 1).contiguous(memory_format=th.channels_last)
+        features = self.extraction(glimpses).unflatten(0, (batch, self.n_glimpses))
+        context, weights = self.attention(features, h_prev)
+        self.last_attention_weights = weights.detach()
+        return self.gating(context, locations)
+
+    def update_extra_state(self, h: th.Tensor, extra: RecurrentState) -> RecurrentState:
+        lstm_state: tuple[th.Tensor, ...]
+        if self.second_lstm is None:
+            emission_input, lstm_state = h, ()
+        else:
+            h2, c2 = self.second_lstm(h, (extra[0], extra[1]))
+            emission_input, lstm_state = h2, (h2, c2)
+        locations = self.emission(emission_input) if self.use_emission else extra[-1]
+        return (*lstm_state, locations)
