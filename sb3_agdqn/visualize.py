@@ -15,8 +15,8 @@ episode of T steps gives T + 1 frames.
 
 The policy is driven step by step through :meth:`RecurrentQPolicy.step`, keeping the recurrent state and
 ``episode_start`` exactly as ``AGDQN.predict`` does, so the glimpses drawn are the locations stored in the
-state passed *into* that step (the ones the Spatial Transformer cut), and the attention weights are those
-the encoder computed in that same step.
+state passed *into* that step (the ones the Spatial Transformer cut); the locations, attention weights and
+layout come from the encoder's ``diagnostics`` for that same step and state.
 """
 
 from __future__ import annotations
@@ -35,9 +35,7 @@ import numpy as np
 import torch as th
 
 from sb3_agdqn.agdqn.agdqn import AGDQN
-from sb3_agdqn.nets.agdqn.encoder import GlimpseNetworkEncoder
 from sb3_agdqn.nets.agdqn.spatial_transformer import glimpse_theta
-from sb3_agdqn.nets.baselines.darqn import DARQNEncoder
 
 VIDEO_EXTENSIONS = (".gif", ".mp4")
 UAV_ACTION_NAMES = ("left", "right", "forward")
@@ -71,6 +69,8 @@ class StepRecord:
     :param episode_return: undiscounted return including this step's reward
     :param glimpse_locations: AG-DQN: ``(K, 2)`` glimpse centres ``(x, y)`` in [-1, 1] used at this step
     :param attention_weights: AG-DQN ``(K,)`` over glimpses, DARQN ``(L,)`` over feature-map cells
+    :param glimpse_size: AG-DQN: the glimpse side in pixels (the encoder's diagnostics)
+    :param grid_hw: DARQN: the ``(h, w)`` feature map the attention weights are laid out on
     :param top_down: the env's top-down map before the action (after the last one on the final frame)
     :param outcome: on the final frame: "success", "collision", "time limit" or "terminated"
     :param info: the env's info dict after the step (after reset for the first frame's map)
@@ -84,6 +84,8 @@ class StepRecord:
     episode_return: float = 0.0
     glimpse_locations: np.ndarray | None = None
     attention_weights: np.ndarray | None = None
+    glimpse_size: int | None = None
+    grid_hw: tuple[int, int] | None = None
     top_down: np.ndarray | None = None
     outcome: str | None = None
     info: dict[str, Any] | None = None
@@ -190,7 +192,6 @@ def record_episode(
     _check_spaces(model, env)
     policy = model.policy
     policy.set_training_mode(False)
-    encoder = policy.q_net.encoder
     noisy = bool(policy.head_kwargs["noisy"])
     state = policy.initial_state(1)
     episode_start = th.ones(1, dtype=th.bool, device=policy.device)
@@ -212,15 +213,10 @@ def record_episode(
         action = int(q.argmax())
         if not deterministic:
             action = int(model._explore(np.array([action]), model.exploration_rate)[0])
-        locations = weights = None
-        if isinstance(encoder, GlimpseNetworkEncoder):
-            # The locations in the state passed into this step: the ones the Spatial Transformer just cut.
-            locations = state_used[-1][0].cpu().numpy()
-        if (
-            isinstance(encoder, GlimpseNetworkEncoder | DARQNEncoder)
-            and encoder.last_attention_weights is not None
-        ):
-            weights = encoder.last_attention_weights[0].cpu().numpy()
+        # What the encoder looked at, from the state passed into this step (the glimpses it just cut).
+        seen = policy.q_net.diagnostics(obs_tensor, state_used)  # type: ignore[arg-type]
+        locations = None if seen.locations is None else seen.locations[0].cpu().numpy()
+        weights = None if seen.attention_weights is None else seen.attention_weights[0].cpu().numpy()
         image = _rgb_image(obs)
         obs, reward, terminated, truncated, info = env.step(action)
         episode_return += float(reward)
@@ -234,6 +230,8 @@ def record_episode(
                 episode_return=episode_return,
                 glimpse_locations=locations,
                 attention_weights=weights,
+                glimpse_size=seen.glimpse_size,
+                grid_hw=seen.grid_hw,
                 top_down=top_down,
                 info=dict(info),
             )
@@ -245,6 +243,8 @@ def record_episode(
             image=_rgb_image(obs),
             step=t,
             episode_return=episode_return,
+            glimpse_size=records[-1].glimpse_size if records else None,
+            grid_hw=records[-1].grid_hw if records else None,
             top_down=_top_down(env),
             outcome=_outcome(info, bool(terminated), bool(truncated)),
             info=dict(info),
@@ -337,12 +337,9 @@ def _colour_bar(panel: np.ndarray, x: int, line: int, width: int) -> None:
 
 
 def _describe(model: AGDQN) -> str:
-    encoder = model.policy.q_net.encoder
-    if isinstance(encoder, GlimpseNetworkEncoder):
-        return f"AG-DQN: {encoder.n_glimpses} glimpses of {encoder.glimpse_size} px"
-    if isinstance(encoder, DARQNEncoder):
-        h, w = encoder.feature_map_hw
-        return f"DARQN: soft attention over {h}x{w} cells"
+    described = model.policy.q_net.encoder.describe()
+    if described is not None:
+        return described
     return "DRQN" if model.policy.is_recurrent else "Double DQN"
 
 
@@ -404,17 +401,12 @@ def draw_frame(
         raise ValueError(f"`scale` must be an integer >= 1, got {scale}")
     n_actions = int(model.action_space.n)  # type: ignore[attr-defined]
     names = list(action_names) if action_names is not None else [f"a{i}" for i in range(n_actions)]
-    encoder = model.policy.q_net.encoder
     image_h, image_w = record.image.shape[:2]
     camera = cv2.resize(record.image, (image_w * scale, image_h * scale), interpolation=cv2.INTER_NEAREST)
-    if (
-        record.action is not None
-        and record.attention_weights is not None
-        and isinstance(encoder, DARQNEncoder)
-    ):
-        draw_heatmap(camera, record.attention_weights, encoder.feature_map_hw)
-    if record.glimpse_locations is not None and isinstance(encoder, GlimpseNetworkEncoder):
-        boxes = glimpse_boxes(record.glimpse_locations, encoder.glimpse_size, (image_h, image_w))
+    if record.action is not None and record.attention_weights is not None and record.grid_hw is not None:
+        draw_heatmap(camera, record.attention_weights, record.grid_hw)
+    if record.glimpse_locations is not None and record.glimpse_size is not None:
+        boxes = glimpse_boxes(record.glimpse_locations, record.glimpse_size, (image_h, image_w))
         draw_glimpses(camera, boxes, record.attention_weights, scale, labels=len(boxes) <= 32)
     width = max(camera.shape[1], _PANEL_MIN_WIDTH)
     if camera.shape[1] < width:  # centre a narrow camera image above the panel
@@ -423,7 +415,8 @@ def draw_frame(
             camera, 0, 0, pad // 2, pad - pad // 2, cv2.BORDER_CONSTANT, value=_BACKGROUND
         )
     # The same number of lines on every frame keeps the frame size constant.
-    n_lines = 2 + n_actions + 1 + (2 if isinstance(encoder, GlimpseNetworkEncoder | DARQNEncoder) else 0) + 1
+    looks = record.glimpse_size is not None or record.grid_hw is not None  # the encoder reports where it looks
+    n_lines = 2 + n_actions + 1 + (2 if looks else 0) + 1
     panel = _text_panel(record, width, _describe(model), names, n_lines)
     left = np.vstack([camera, panel])
     if record.top_down is None:

@@ -27,14 +27,15 @@ def test_attention_weights_sum_to_one_and_follow_the_hidden_state() -> None:
     encoder = model.policy.q_net.encoder
     assert encoder.n_locations == 16 and encoder.feature_map_hw == (4, 4)
     obs = random_obs(model.policy.observation_space, 3)
+    obs_tensor = th.as_tensor(obs)
     _, state = model.policy.predict(obs, deterministic=True)
-    first = encoder.last_attention_weights
-    assert first.shape == (3, 16)
+    first = model.policy.q_net.diagnostics(obs_tensor, model.policy.initial_state(3)).attention_weights
+    assert first.shape == (3, 16) and not first.requires_grad
     assert th.all(first >= 0)
     th.testing.assert_close(first.sum(dim=1), th.ones(3))
     # Same frames, a different previous hidden state: the weights change (conditioned on h_{t-1}).
     model.policy.predict(obs, state, deterministic=True)
-    second = encoder.last_attention_weights
+    second = model.policy.q_net.diagnostics(obs_tensor, model.policy.state_to_tensor(state, 3)).attention_weights
     th.testing.assert_close(second.sum(dim=1), th.ones(3))
     assert not th.allclose(first, second)
 

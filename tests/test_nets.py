@@ -255,18 +255,20 @@ def test_soft_attention() -> None:
 def test_gating() -> None:
     gating = GatingMechanism(context_dim=10, n_glimpses=4, hidden_dim=8, out_dim=12)
     context, loc = th.randn(3, 10), th.rand(3, 4, 2) * 2 - 1
-    g_t, (gate_c, gate_l) = gating(context, loc, return_gates=True)
+    g_t, gates = gating.gated(context, loc)
+    assert gates is not None
+    gate_c, gate_l = gates
     assert g_t.shape == (3, 12) and (g_t >= 0).all()
+    assert th.equal(gating(context, loc), g_t)
     assert gate_c.shape == gate_l.shape == (3, 8)
-    assert gating.last_gates is not None
-    for gate in gating.last_gates:
-        assert ((gate > 0) & (gate < 1)).all() and not gate.requires_grad
+    for gate in gates:
+        assert ((gate > 0) & (gate < 1)).all()
     assert not th.allclose(gating(context, -loc), g_t)  # the locations matter
 
     ungated = GatingMechanism(10, 4, hidden_dim=8, out_dim=12, use_gating=False)
     ungated.load_state_dict(gating.state_dict())
     assert not th.allclose(ungated(context, loc), g_t)
-    assert ungated.last_gates is None
+    assert ungated.gated(context, loc)[1] is None
     with pytest.raises(ValueError, match="locations"):
         gating(context, th.rand(3, 5, 2))
     with pytest.raises(ValueError, match="n_glimpses"):

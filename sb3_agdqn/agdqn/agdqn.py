@@ -342,7 +342,7 @@ class AGDQN(DQN):
             return ()
         if self.start_state == "zero" or not data.start_states:
             return self.q_net.initial_state(batch, self.device)
-        return tuple(s.float() for s in data.start_states)
+        return self.q_net.make_state([s.float() for s in data.start_states])
 
     def _sequence_loss(self, data: SequenceSamples) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """Masked loss over the trained (post burn-in) steps, per-step |TD errors| and the trained mask."""

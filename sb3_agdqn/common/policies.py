@@ -144,6 +144,17 @@ class RecurrentQPolicy(BasePolicy):
     def state_shapes(self) -> tuple[tuple[int, ...], ...]:
         return self.q_net.state_shapes
 
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """Names of the entries of the tuple ``predict`` returns (e.g. ``("h", "c", "h2", "c2", "locations")``)."""
+        return self.q_net.state_names
+
+    def state_entry(self, state: tuple[np.ndarray, ...], name: str) -> np.ndarray:
+        """The entry ``name`` (one of :attr:`state_names`) of a state that :meth:`predict` returned."""
+        if name not in self.state_names:
+            raise KeyError(f"the recurrent state has no entry {name!r}; its entries are {self.state_names}")
+        return np.asarray(state[self.state_names.index(name)])
+
     def initial_state(self, batch_size: int) -> RecurrentState:
         return self.q_net.initial_state(batch_size, self.device)
 
@@ -182,15 +193,16 @@ class RecurrentQPolicy(BasePolicy):
         shapes = self.state_shapes
         if len(state) != len(shapes):
             raise ValueError(
-                f"`state` must be a tuple of {len(shapes)} arrays of shapes (n_envs, *{shapes}), got {len(state)}"
+                f"`state` must be a tuple of {len(shapes)} arrays {self.q_net.state_names} of shapes "
+                f"(n_envs, *{shapes}), got {len(state)}"
             )
         tensors = []
-        for i, (array, shape) in enumerate(zip(state, shapes)):
+        for i, (array, shape, name) in enumerate(zip(state, shapes, self.q_net.state_names)):
             array = np.asarray(array)
             if array.shape != (n_envs, *shape):
-                raise ValueError(f"`state[{i}]` must have shape {(n_envs, *shape)}, got {array.shape}")
+                raise ValueError(f"`state[{i}]` ({name}) must have shape {(n_envs, *shape)}, got {array.shape}")
             tensors.append(th.as_tensor(array, dtype=th.float32, device=self.device))
-        return tuple(tensors)
+        return self.q_net.make_state(tensors)
 
     def predict(
         self,

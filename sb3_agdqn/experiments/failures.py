@@ -27,7 +27,6 @@ from sb3_agdqn.common.callbacks import EPISODE_OUTCOMES, AlwaysForwardPolicy, ev
 from sb3_agdqn.experiments.envs import make_eval_env
 from sb3_agdqn.experiments.report import ReportError, load_runs, study_env
 from sb3_agdqn.experiments.runs import algorithm_class, atomic_write_text, write_json
-from sb3_agdqn.nets.agdqn.encoder import GlimpseNetworkEncoder
 
 OUTCOME_LABELS = {
     "success": "success",
@@ -66,18 +65,21 @@ def glimpse_usage(model: AGDQN, env: VecEnv, n_episodes: int) -> dict[str, float
         glimpse's position across episodes at the same step, mean over steps, glimpses and axes, in pixels:
         ~0 means the placement ignores the images) and ``moved_px`` (mean distance a glimpse moves per step)
     """
-    encoder = model.policy.q_net.encoder
-    if not isinstance(encoder, GlimpseNetworkEncoder):
+    policy = model.policy
+    if "locations" not in policy.state_names:
         return None
-    height, width = encoder.image_hw
-    half = np.array([encoder.glimpse_size / width, encoder.glimpse_size / height])  # in [-1, 1] units
+    height, width = policy.observation_space.shape[-2:]  # type: ignore[index]  # channel-first images
+    observation = cast(np.ndarray, env.reset())
+    obs_tensor, _ = policy.obs_to_tensor(observation)
+    seen = policy.q_net.diagnostics(obs_tensor, policy.initial_state(1))  # type: ignore[arg-type]
+    assert seen.glimpse_size is not None and seen.locations is not None
+    half = np.array([seen.glimpse_size / width, seen.glimpse_size / height])  # in [-1, 1] units
     pixels = np.array([width, height]) / 2  # [-1, 1] units -> pixels
     per_step: dict[int, list[np.ndarray]] = {}
     centre, padding, moved = [], [], []
-    observation = cast(np.ndarray, env.reset())
     for _ in range(n_episodes):
         state, start, t, done = None, np.ones(1, dtype=bool), 0, False
-        locations = encoder.init_locations.numpy()
+        locations = seen.locations[0].cpu().numpy()
         while not done:
             centre.append(bool(np.any(np.all(np.abs(locations) <= half, axis=1))))
             inside = np.clip(np.minimum(locations + half, 1) - np.maximum(locations - half, -1), 0, None) / (2 * half)
@@ -87,7 +89,7 @@ def glimpse_usage(model: AGDQN, env: VecEnv, n_episodes: int) -> dict[str, float
             stepped, _, dones, _ = env.step(action)
             observation = cast(np.ndarray, stepped)
             assert state is not None
-            new, done = np.asarray(state[-1])[0], bool(dones[0])  # the glimpse centres of the next step
+            new, done = policy.state_entry(state, "locations")[0], bool(dones[0])  # the next step's centres
             if not done:
                 moved.append(float(np.linalg.norm((new - locations) * pixels, axis=1).mean()))
             locations, start, t = new, np.zeros(1, dtype=bool), t + 1

@@ -8,7 +8,8 @@ Every Q network is ``encoder -> LSTM1 (the core) -> Q head``. The policies diffe
 nothing of SB3's policies (those are in :mod:`sb3_agdqn.common.policies`).
 """
 
-from typing import Any, cast
+from collections.abc import Sequence
+from typing import Any, NamedTuple, cast
 
 import torch as th
 from gymnasium import spaces
@@ -17,9 +18,49 @@ from torch import nn
 
 from sb3_agdqn.nets.q_head import QHead
 
-# A recurrent state is a tuple of tensors whose first dimension is the batch:
-# (h, c) for DRQN/DARQN, (h1, c1, h2, c2, locations) for AG-DQN, () for feed-forward policies.
+# A recurrent state is a NamedTuple of tensors whose first dimension is the batch, one class per encoder
+# (:class:`LSTMState` for DRQN/DARQN, ``GlimpseState`` for AG-DQN), whose first two fields are always the
+# core's ``h`` and ``c``; ``()`` for feed-forward networks. Code that needs the names reads them
+# (``state.locations``); only the numpy boundary of ``predict`` and the replay buffer see the plain tuple.
 RecurrentState = tuple[th.Tensor, ...]
+
+
+class LSTMState(NamedTuple):
+    """The state of DRQN and DARQN: the core LSTM's (LSTM1's) hidden and cell state, each ``(B, H)``."""
+
+    h: th.Tensor
+    c: th.Tensor
+
+
+class EncoderDiagnostics(NamedTuple):
+    """
+    What an encoder looked at in one step, for the visualiser and the analysis (detached tensors).
+
+    :param locations: ``(B, K, 2)`` glimpse centres in ``[-1, 1]^2`` the step cut (AG-DQN)
+    :param attention_weights: ``(B, K)`` over glimpses (AG-DQN) or ``(B, L)`` over feature-map cells (DARQN)
+    :param gates: ``(context_gate, location_gate)``, each ``(B, hidden)`` in ``(0, 1)`` (AG-DQN with gating)
+    :param grid_hw: the ``(h, w)`` feature map the ``L`` weights are laid out on (DARQN)
+    :param glimpse_size: the glimpse side in pixels (AG-DQN)
+    """
+
+    locations: th.Tensor | None = None
+    attention_weights: th.Tensor | None = None
+    gates: tuple[th.Tensor, th.Tensor] | None = None
+    grid_hw: tuple[int, int] | None = None
+    glimpse_size: int | None = None
+
+
+def state_field(state: RecurrentState, name: str) -> th.Tensor:
+    """The entry ``name`` of a named recurrent state (a ``KeyError`` names the fields it has)."""
+    fields: tuple[str, ...] = getattr(state, "_fields", ())
+    if name not in fields:
+        raise KeyError(f"the recurrent state has no entry {name!r}; its entries are {fields}")
+    return cast(th.Tensor, getattr(state, name))
+
+
+def replace_state(state: RecurrentState, **entries: th.Tensor) -> RecurrentState:
+    """A copy of a named recurrent state with some entries replaced."""
+    return cast(RecurrentState, state._replace(**entries))  # type: ignore[attr-defined]
 
 
 def check_attention_inputs(
@@ -39,15 +80,19 @@ class RecurrentEncoder(nn.Module):
     Turns an observation (and the previous recurrent state) into the input of the recurrent core.
 
     The work is split in two so that time-independent parts run batched over all ``B * T`` frames:
-    :meth:`encode_frames` sees frames only; :meth:`attend` runs once per time step and may read the
-    core's previous hidden state ``h_prev`` and the encoder's own extra state (AG-DQN's glimpse
-    locations and second LSTM). Encoders with ``uses_hidden = False`` and no extra state let the
+    :meth:`encode_frames` sees frames only; :meth:`attend_and_report` runs once per time step and may read
+    the previous state (the core's ``state.h``, and the encoder's own entries such as AG-DQN's glimpse
+    locations and second LSTM). Encoders with ``uses_hidden = False`` and no entries of their own let the
     core run over the whole sequence in one call.
+
+    The state is a NamedTuple of class :attr:`state_type`: the core's ``h, c`` and then the encoder's own
+    entries (:meth:`extra_state_shapes`), which :meth:`advance` updates after the core's step.
 
     :param features_dim: size of the vector :meth:`attend` returns
     """
 
     uses_hidden: bool = False
+    state_type: type[tuple] = LSTMState
 
     def __init__(self, features_dim: int) -> None:
         super().__init__()
@@ -57,21 +102,35 @@ class RecurrentEncoder(nn.Module):
         """Shapes (without batch) of the state entries this encoder adds after the core's ``(h, c)``."""
         return ()
 
-    def initial_extra_state(self, batch_size: int, device: th.device) -> RecurrentState:
-        """The extra state at an episode start."""
+    def initial_extra_state(self, batch_size: int, device: th.device) -> tuple[th.Tensor, ...]:
+        """The encoder's own state entries at an episode start."""
         return ()
 
     def encode_frames(self, frames: th.Tensor) -> th.Tensor:
         """Time-independent encoding of preprocessed frames ``(N, *obs_shape)``."""
         return frames
 
-    def attend(self, encoded: th.Tensor, h_prev: th.Tensor | None, extra: RecurrentState) -> th.Tensor:
-        """One step: encoded frames ``(B, ...)`` (and the previous state) -> core input ``(B, features_dim)``."""
+    def attend_and_report(
+        self, encoded: th.Tensor, state: RecurrentState | None
+    ) -> tuple[th.Tensor, EncoderDiagnostics]:
+        """
+        One step: encoded frames ``(B, ...)`` and the state before the step (``None`` when the encoder
+        needs none: feed-forward networks, or encoders with ``uses_hidden = False`` and no entries of their
+        own, which then see all frames at once) -> core input ``(B, features_dim)`` and what it looked at.
+        """
         raise NotImplementedError
 
-    def update_extra_state(self, h: th.Tensor, extra: RecurrentState) -> RecurrentState:
-        """The extra state after the core produced ``h`` at this step."""
-        return extra
+    def attend(self, encoded: th.Tensor, state: RecurrentState | None) -> th.Tensor:
+        """The core input of :meth:`attend_and_report` alone."""
+        return self.attend_and_report(encoded, state)[0]
+
+    def advance(self, state: RecurrentState) -> RecurrentState:
+        """The state after the core wrote this step's ``h, c`` into it: the encoder updates its own entries."""
+        return state
+
+    def describe(self) -> str | None:
+        """A short human-readable name of what the encoder looks at (``None``: nothing beyond the frame)."""
+        return None
 
 
 class RecurrentQNetwork(nn.Module):
@@ -111,6 +170,24 @@ class RecurrentQNetwork(nn.Module):
         return self.lstm is not None
 
     @property
+    def state_names(self) -> tuple[str, ...]:
+        """Names of the recurrent state entries, in the order of :attr:`state_shapes` (``()`` feed-forward)."""
+        if self.lstm is None:
+            return ()
+        return cast(tuple[str, ...], self.encoder.state_type._fields)  # type: ignore[attr-defined]
+
+    def make_state(self, entries: Sequence[th.Tensor]) -> RecurrentState:
+        """
+        The named state from its entries in :attr:`state_names` order (a replay-buffer sample, a plain tuple);
+        a state that is named already is returned as it is.
+        """
+        if self.lstm is None:
+            return ()
+        if isinstance(entries, self.encoder.state_type):
+            return entries
+        return cast(RecurrentState, self.encoder.state_type(*entries))
+
+    @property
     def state_shapes(self) -> tuple[tuple[int, ...], ...]:
         """Shapes (without batch) of the recurrent state entries: ``(h, c, *encoder extras)``."""
         if self.lstm is None:
@@ -124,7 +201,7 @@ class RecurrentQNetwork(nn.Module):
             return ()
         device = device if device is not None else next(self.parameters()).device
         zeros = th.zeros(batch_size, self.lstm_hidden_size, device=device)
-        return (zeros, zeros.clone(), *self.encoder.initial_extra_state(batch_size, device))
+        return self.make_state((zeros, zeros.clone(), *self.encoder.initial_extra_state(batch_size, device)))
 
     def reset_state(self, state: RecurrentState, episode_start: th.Tensor) -> RecurrentState:
         """Replace the state of the rows where ``episode_start`` is set by the initial state."""
@@ -132,7 +209,9 @@ class RecurrentQNetwork(nn.Module):
             return state
         initial = self.initial_state(episode_start.shape[0], episode_start.device)
         reset = episode_start.bool()
-        return tuple(th.where(reset.view(-1, *([1] * (s.dim() - 1))), init, s) for s, init in zip(state, initial))
+        return self.make_state(
+            [th.where(reset.view(-1, *([1] * (s.dim() - 1))), init, s) for s, init in zip(state, initial)]
+        )
 
     def _preprocess(self, obs: th.Tensor) -> th.Tensor:
         if obs.dtype == th.uint8 and self.normalize_images:
@@ -152,15 +231,16 @@ class RecurrentQNetwork(nn.Module):
         batch, steps = observations.shape[:2]
         encoded = self.encoder.encode_frames(self._preprocess(observations.flatten(0, 1)))
         if self.lstm is None:
-            features = self.encoder.attend(encoded, None, ())
+            features = self.encoder.attend(encoded, None)
             return self.q_head(features).unflatten(0, (batch, steps)), ()
         encoded = encoded.unflatten(0, (batch, steps))
-        h, c, *extra = state
-        if not self.encoder.uses_hidden and not extra:
+        state = self.make_state(state)
+        h, c = state_field(state, "h"), state_field(state, "c")
+        if not self.encoder.uses_hidden and len(state) == 2:
             # Nothing depends on the previous step: encode every frame at once, one LSTM call.
-            features = self.encoder.attend(encoded.flatten(0, 1), None, ()).unflatten(0, (batch, steps))
+            features = self.encoder.attend(encoded.flatten(0, 1), None).unflatten(0, (batch, steps))
             core_out, (h_n, c_n) = self.lstm(features, (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous()))
-            new_state: RecurrentState = (h_n[0], c_n[0])
+            new_state = replace_state(state, h=h_n[0], c=c_n[0])
         else:
             # Step by step with the LSTM's own weights: torch.lstm_cell is ~5x cheaper per step than nn.LSTM's
             # oneDNN call on CPU, and gives the same result.
@@ -170,15 +250,25 @@ class RecurrentQNetwork(nn.Module):
                 (lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0),
             )
             outputs = []
-            extras: RecurrentState = tuple(extra)
+            new_state = state
             for t in range(steps):
-                features = self.encoder.attend(encoded[:, t], h, extras)
+                features = self.encoder.attend(encoded[:, t], new_state)
                 h, c = th.lstm_cell(features, (h, c), *weights)
-                extras = self.encoder.update_extra_state(h, extras)
+                new_state = self.encoder.advance(replace_state(new_state, h=h, c=c))
                 outputs.append(h)
             core_out = th.stack(outputs, dim=1)
-            new_state = (h, c, *extras)
         return self.q_head(core_out.flatten(0, 1)).unflatten(0, (batch, steps)), new_state
+
+    def diagnostics(self, observation: th.Tensor, state: RecurrentState) -> EncoderDiagnostics:
+        """
+        What the encoder looks at when it steps from ``state`` on ``observation`` (no gradient, detached).
+
+        :param observation: ``(B, *obs_shape)`` raw observations of one step
+        :param state: the state the step starts from (after episode-start resets), ``()`` for feed-forward
+        """
+        with th.no_grad():
+            encoded = self.encoder.encode_frames(self._preprocess(observation))
+            return self.encoder.attend_and_report(encoded, self.make_state(state) if state else None)[1]
 
     def q_values(self, head_output: th.Tensor) -> th.Tensor:
         """Q-values from head outputs (the expectation over the support for C51)."""

@@ -4,7 +4,7 @@ Mechanism, Gating Mechanism) and the attention-control loop that moves the glimp
 Emission Network). The first LSTM and the Q-Network are the shared core and head of
 :class:`sb3_agdqn.nets.core.RecurrentQNetwork`.
 
-Per step t, with the state (h1, c1, h2, c2, L_t):
+Per step t, with the state :class:`GlimpseState` ``(h, c, h2, c2, locations)`` = (h1, c1, h2, c2, L_t):
     glimpses = SpatialTransformer(image_t, L_t)              K glimpses of g x g pixels
     f        = ExtractionNetwork(glimpses)                    shared over the K glimpses
     context  = GlimpseAttention(f, h1_{t-1})                  multi-head attention across glimpses
@@ -15,6 +15,7 @@ Per step t, with the state (h1, c1, h2, c2, L_t):
 """
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import torch as th
 from gymnasium import spaces
@@ -25,7 +26,35 @@ from sb3_agdqn.nets.agdqn.emission import EmissionNetwork
 from sb3_agdqn.nets.agdqn.extraction import ExtractionNetwork
 from sb3_agdqn.nets.agdqn.gating import GatingMechanism
 from sb3_agdqn.nets.agdqn.spatial_transformer import SpatialTransformer, glimpse_coverage, initial_locations
-from sb3_agdqn.nets.core import RecurrentEncoder, RecurrentState
+from sb3_agdqn.nets.core import (
+    EncoderDiagnostics,
+    RecurrentEncoder,
+    RecurrentState,
+    replace_state,
+    state_field,
+)
+
+
+class GlimpseState(NamedTuple):
+    """
+    AG-DQN's recurrent state. ``h, c``: LSTM1 (the core; h1, c1 in the paper), each ``(B, H)``;
+    ``h2, c2``: LSTM2, each ``(B, second_lstm_size)``; ``locations``: ``(B, K, 2)`` glimpse centres
+    L_t in ``[-1, 1]^2`` for the step this state goes into.
+    """
+
+    h: th.Tensor
+    c: th.Tensor
+    h2: th.Tensor
+    c2: th.Tensor
+    locations: th.Tensor
+
+
+class GlimpseStateWithoutLSTM2(NamedTuple):
+    """AG-DQN's state with the ablation ``use_second_lstm=False``: :class:`GlimpseState` without ``h2, c2``."""
+
+    h: th.Tensor
+    c: th.Tensor
+    locations: th.Tensor
 
 
 class GlimpseNetworkEncoder(RecurrentEncoder):
@@ -117,8 +146,7 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         self.emission = EmissionNetwork(
             emission_input, n_glimpses, net_arch=tuple(emission_net_arch), init_locations=self.init_locations
         )
-        # Attention weights of the latest step (B, K), for the visualiser.
-        self.last_attention_weights: th.Tensor | None = None
+        self.state_type = GlimpseState if use_second_lstm else GlimpseStateWithoutLSTM2
 
     def extra_state_shapes(self) -> tuple[tuple[int, ...], ...]:
         locations = (self.n_glimpses, 2)
@@ -126,32 +154,43 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
             return (locations,)
         return ((self.second_lstm_size,), (self.second_lstm_size,), locations)
 
-    def initial_extra_state(self, batch_size: int, device: th.device) -> RecurrentState:
+    def initial_extra_state(self, batch_size: int, device: th.device) -> tuple[th.Tensor, ...]:
         locations = self.init_locations.to(device).expand(batch_size, -1, -1).clone()
         if self.second_lstm is None:
             return (locations,)
         zeros = th.zeros(batch_size, self.second_lstm_size, device=device)
         return (zeros, zeros.clone(), locations)
 
-    def attend(self, encoded: th.Tensor, h_prev: th.Tensor | None, extra: RecurrentState) -> th.Tensor:
-        assert h_prev is not None, "the Attention Mechanism needs LSTM1's previous hidden state"
-        locations = extra[-1]
+    def attend_and_report(
+        self, encoded: th.Tensor, state: RecurrentState | None
+    ) -> tuple[th.Tensor, EncoderDiagnostics]:
+        assert state is not None, "the Attention Mechanism needs LSTM1's previous hidden state"
+        locations = state_field(state, "locations")
         batch = encoded.shape[0]
         glimpses = self.spatial_transformer(encoded, locations)  # (B, K, C, g, g)
         # channels_last: on CPU, max-pool over NCHW maps is ~10x slower than over NHWC ones (it dominated
         # the step); the convolutions keep the layout and Flatten still reads in (C, h, w) order.
         glimpses = glimpses.flatten(0, 1).contiguous(memory_format=th.channels_last)
         features = self.extraction(glimpses).unflatten(0, (batch, self.n_glimpses))
-        context, weights = self.attention(features, h_prev)
-        self.last_attention_weights = weights.detach()
-        return self.gating(context, locations)
+        context, weights = self.attention(features, state_field(state, "h"))
+        g_t, gates = self.gating.gated(context, locations)
+        report = EncoderDiagnostics(
+            locations=locations.detach(),
+            attention_weights=weights.detach(),
+            gates=None if gates is None else (gates[0].detach(), gates[1].detach()),
+            glimpse_size=self.glimpse_size,
+        )
+        return g_t, report
 
-    def update_extra_state(self, h: th.Tensor, extra: RecurrentState) -> RecurrentState:
-        lstm_state: tuple[th.Tensor, ...]
+    def advance(self, state: RecurrentState) -> RecurrentState:
+        h = state_field(state, "h")
         if self.second_lstm is None:
-            emission_input, lstm_state = h, ()
+            emission_input, lstm2 = h, {}
         else:
-            h2, c2 = self.second_lstm(h, (extra[0], extra[1]))
-            emission_input, lstm_state = h2, (h2, c2)
-        locations = self.emission(emission_input) if self.use_emission else extra[-1]
-        return (*lstm_state, locations)
+            h2, c2 = self.second_lstm(h, (state_field(state, "h2"), state_field(state, "c2")))
+            emission_input, lstm2 = h2, {"h2": h2, "c2": c2}
+        locations = self.emission(emission_input) if self.use_emission else state_field(state, "locations")
+        return replace_state(state, **lstm2, locations=locations)
+
+    def describe(self) -> str:
+        return f"AG-DQN: {self.n_glimpses} glimpses of {self.glimpse_size} px"

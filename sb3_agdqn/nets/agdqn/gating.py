@@ -34,9 +34,8 @@ class GatingMechanism(nn.Module):
     """
     Context vector + glimpse locations -> ``g_t``.
 
-    After each forward, ``self.last_gates`` holds the detached gate values ``(context_gate, location_gate)``,
-    each ``(B, hidden_dim)`` in ``(0, 1)``, for inspection (``None`` when ``use_gating=False`` or before the
-    first call); ``forward(..., return_gates=True)`` returns them too, with their graph.
+    :meth:`gated` also returns the gate values ``(context_gate, location_gate)``, each ``(B, hidden_dim)`` in
+    ``(0, 1)`` (``None`` when ``use_gating=False``), which the encoder reports in its diagnostics.
 
     :param context_dim: size of the attention context vector.
     :param n_glimpses: number of glimpses ``K`` (the location stream takes ``2 K`` numbers).
@@ -61,16 +60,19 @@ class GatingMechanism(nn.Module):
         self.context_stream = _GatedStream(context_dim, hidden_dim, use_gating)
         self.location_stream = _GatedStream(2 * n_glimpses, hidden_dim, use_gating)
         self.final = nn.Sequential(nn.Linear(2 * hidden_dim, out_dim), nn.ReLU())
-        self.last_gates: tuple[th.Tensor, th.Tensor] | None = None
 
-    def forward(
-        self, context: th.Tensor, locations: th.Tensor, return_gates: bool = False
-    ) -> th.Tensor | tuple[th.Tensor, tuple[th.Tensor, th.Tensor] | None]:
+    def forward(self, context: th.Tensor, locations: th.Tensor) -> th.Tensor:
+        """``g_t`` ``(B, out_dim)`` of :meth:`gated`."""
+        return self.gated(context, locations)[0]
+
+    def gated(
+        self, context: th.Tensor, locations: th.Tensor
+    ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor] | None]:
         """
         :param context: ``(B, context_dim)`` attention context.
         :param locations: ``(B, K, 2)`` glimpse locations the context was extracted at.
-        :param return_gates: also return ``(context_gate, location_gate)`` (``None`` without gating).
-        :return: ``g_t`` ``(B, out_dim)``, or ``(g_t, gates)`` with ``return_gates=True``.
+        :return: ``g_t`` ``(B, out_dim)`` and the gates ``(context_gate, location_gate)`` (``None`` without
+            gating), each ``(B, hidden_dim)`` in ``(0, 1)``, with their graph.
         """
         b = context.shape[0]
         if context.shape != (b, self.context_dim) or locations.shape != (b, self.n_glimpses, 2):
@@ -81,6 +83,5 @@ class GatingMechanism(nn.Module):
         gated_context, context_gate = self.context_stream(context)
         gated_locations, location_gate = self.location_stream(locations.reshape(b, -1))
         g_t = self.final(th.cat([gated_context, gated_locations], dim=-1))
-        gates = None if context_gate is None else (context_gate, location_gate)
-        self.last_gates = None if gates is None else (gates[0].detach(), gates[1].detach())
-        return (g_t, gates) if return_gates else g_t
+        gates = None if context_gate is None or location_gate is None else (context_gate, location_gate)
+        return g_t, gates

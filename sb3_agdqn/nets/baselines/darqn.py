@@ -11,7 +11,13 @@ from gymnasium import spaces
 from torch import nn
 
 from sb3_agdqn.nets.baselines.drqn import nature_cnn_trunk
-from sb3_agdqn.nets.core import RecurrentEncoder, RecurrentState, check_attention_inputs
+from sb3_agdqn.nets.core import (
+    EncoderDiagnostics,
+    RecurrentEncoder,
+    RecurrentState,
+    check_attention_inputs,
+    state_field,
+)
 
 
 def flatten_feature_map(feature_map: th.Tensor) -> th.Tensor:
@@ -75,14 +81,18 @@ class DARQNEncoder(RecurrentEncoder):
         self.cnn = cnn
         self.n_locations = feature_map.shape[2] * feature_map.shape[3]
         self.attention = SoftAttention(feature_map.shape[1], hidden_dim, attention_dim)
-        self.last_attention_weights: th.Tensor | None = None  # (B, L) of the latest step, for the visualiser
-        self.feature_map_hw = tuple(feature_map.shape[2:])
+        self.feature_map_hw: tuple[int, int] = (int(feature_map.shape[2]), int(feature_map.shape[3]))
 
     def encode_frames(self, frames: th.Tensor) -> th.Tensor:
         return flatten_feature_map(self.cnn(frames))  # (N, D, h, w) -> (N, L, D)
 
-    def attend(self, encoded: th.Tensor, h_prev: th.Tensor | None, extra: RecurrentState) -> th.Tensor:
-        assert h_prev is not None, "DARQN attention needs the previous hidden state"
-        context, weights = self.attention(encoded, h_prev)
-        self.last_attention_weights = weights.detach()
-        return context
+    def attend_and_report(
+        self, encoded: th.Tensor, state: RecurrentState | None
+    ) -> tuple[th.Tensor, EncoderDiagnostics]:
+        assert state is not None, "DARQN attention needs the previous hidden state"
+        context, weights = self.attention(encoded, state_field(state, "h"))
+        return context, EncoderDiagnostics(attention_weights=weights.detach(), grid_hw=self.feature_map_hw)
+
+    def describe(self) -> str:
+        h, w = self.feature_map_hw
+        return f"DARQN: soft attention over {h}x{w} cells"

@@ -4,7 +4,7 @@ import torch as th
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from sb3_agdqn.nets.core import RecurrentEncoder, RecurrentState
+from sb3_agdqn.nets.core import EncoderDiagnostics, RecurrentEncoder, RecurrentState
 
 
 class FrameEncoder(RecurrentEncoder):
@@ -22,8 +22,10 @@ class FrameEncoder(RecurrentEncoder):
     def encode_frames(self, frames: th.Tensor) -> th.Tensor:
         return self.features_extractor(frames)
 
-    def attend(self, encoded: th.Tensor, h_prev: th.Tensor | None, extra: RecurrentState) -> th.Tensor:
-        return encoded
+    def attend_and_report(
+        self, encoded: th.Tensor, state: RecurrentState | None
+    ) -> tuple[th.Tensor, EncoderDiagnostics]:
+        return encoded, EncoderDiagnostics()
 
 
 def nature_cnn_trunk(n_channels: int) -> nn.Sequential:
