@@ -13,10 +13,10 @@ the return so far; beside it the env's top-down map with the trajectory flown so
 episode ends with one extra frame: the last observation, the whole trajectory and the outcome, so an
 episode of T steps gives T + 1 frames.
 
-The policy is driven step by step through :meth:`RecurrentQPolicy.step`, keeping the recurrent state and
-``episode_start`` exactly as ``AGDQN.predict`` does, so the glimpses drawn are the locations stored in the
-state passed *into* that step (the ones the Spatial Transformer cut); the locations, attention weights and
-layout come from the encoder's ``diagnostics`` for that same step and state.
+The policy is driven step by step through :meth:`AGDQN.act` (the algorithm's one acting step), keeping the
+recurrent state and ``episode_start`` exactly as ``AGDQN.predict`` does, so the glimpses drawn are the
+locations stored in the state passed *into* that step (the ones the Spatial Transformer cut); the
+locations, attention weights and layout come from the encoder's ``diagnostics`` for that same step and state.
 """
 
 from __future__ import annotations
@@ -35,11 +35,11 @@ import numpy as np
 import torch as th
 
 from sb3_agdqn.agdqn.agdqn import AGDQN
+from sb3_agdqn.common.uav import SPLITS, action_names
 from sb3_agdqn.nets.agdqn.spatial_transformer import glimpse_theta
 
 VIDEO_EXTENSIONS = (".gif", ".mp4")
-UAV_ACTION_NAMES = ("left", "right", "forward")
-LAYOUT_SPLITS = ("train", "eval")
+LAYOUT_SPLITS = SPLITS  # the UAV env's layout splits
 
 # Layout of a frame (pixels).
 _PANEL_MIN_WIDTH = 256
@@ -192,7 +192,6 @@ def record_episode(
     _check_spaces(model, env)
     policy = model.policy
     policy.set_training_mode(False)
-    noisy = bool(policy.head_kwargs["noisy"])
     state = policy.initial_state(1)
     episode_start = th.ones(1, dtype=th.bool, device=policy.device)
     obs, info = env.reset(seed=seed, options=reset_options)
@@ -202,17 +201,15 @@ def record_episode(
     while not done:
         top_down = _top_down(env)
         obs_tensor, _ = policy.obs_to_tensor(obs)
-        if noisy and not deterministic:
-            policy.q_net.train(True)
-            policy.q_net.q_head.reset_noise()
-        with th.no_grad():
-            step = policy.step(obs_tensor, state, episode_start)  # type: ignore[arg-type]
-        q_values, state_used, state = step
+        actions, q_values, state_used, state = model.act(
+            obs_tensor,  # type: ignore[arg-type]
+            state,
+            episode_start,
+            deterministic=deterministic,
+        )
         episode_start = th.zeros(1, dtype=th.bool, device=policy.device)
         q = q_values[0].cpu().numpy().astype(np.float64)
-        action = int(q.argmax())
-        if not deterministic:
-            action = int(model._explore(np.array([action]), model.exploration_rate)[0])
+        action = int(actions[0])
         # What the encoder looked at, from the state passed into this step (the glimpses it just cut).
         seen = policy.q_net.diagnostics(obs_tensor, state_used)  # type: ignore[arg-type]
         locations = None if seen.locations is None else seen.locations[0].cpu().numpy()
@@ -431,16 +428,6 @@ def draw_frame(
     return np.hstack([left, gap, top[: left.shape[0]]])
 
 
-def _action_names(env: gym.Env, n_actions: int) -> list[str]:
-    try:
-        from uav_env import UAVObstacleAvoidanceEnv
-    except ImportError:  # pragma: no cover - uav_env ships with this package
-        UAVObstacleAvoidanceEnv = None  # type: ignore[assignment,misc]
-    if UAVObstacleAvoidanceEnv is not None and isinstance(env.unwrapped, UAVObstacleAvoidanceEnv):
-        return list(UAV_ACTION_NAMES)
-    return [f"a{i}" for i in range(n_actions)]
-
-
 def render_episode(
     model: AGDQN,
     env: gym.Env,
@@ -462,7 +449,7 @@ def render_episode(
     :return: RGB uint8 frames, all of the same shape
     """
     records = record_episode(model, env, deterministic=deterministic, seed=seed, reset_options=reset_options)
-    names = _action_names(env, int(model.action_space.n))  # type: ignore[attr-defined]
+    names = action_names(env, int(model.action_space.n))  # type: ignore[attr-defined]
     return [draw_frame(r, model, scale=scale, action_names=names) for r in records]
 
 

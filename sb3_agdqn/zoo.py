@@ -53,12 +53,9 @@ from torch import nn
 import sb3_agdqn
 import sb3_agdqn.common.wrappers
 from sb3_agdqn.agdqn.agdqn import AGDQN
-from sb3_agdqn.common.callbacks import (
-    AlwaysForwardPolicy,
-    EpisodeEvalCallback,
-    EpisodeMetricsCallback,
-    evaluate_episodes,
-)
+from sb3_agdqn.common.callbacks import EpisodeEvalCallback, EpisodeMetricsCallback
+from sb3_agdqn.common.evaluation import episode_means, evaluate_episodes
+from sb3_agdqn.common.uav import AlwaysForwardPolicy, is_uav
 
 if TYPE_CHECKING:  # rl_zoo3 is optional and imported lazily
     from rl_zoo3.exp_manager import ExperimentManager
@@ -411,8 +408,9 @@ def final_evaluation(model: Any, env_id: str, env_kwargs: dict[str, Any], n_epis
     env = gym.make(env_id, **(env_kwargs or {}))
     env.reset(seed=12_345)  # seeds the layout draw of the eval episodes
     metrics = evaluate_episodes(model, env, n_episodes=n_episodes, deterministic=True)
+    means = episode_means(metrics)
     forward = None
-    if "unknown" not in metrics["outcomes"]:
+    if is_uav(env):
         # UAV env: the always-forward policy on the same episodes (the reset draws layouts and appearances
         # only, so the same seed replays them), for a paired comparison.
         env.reset(seed=12_345)
@@ -422,11 +420,11 @@ def final_evaluation(model: Any, env_id: str, env_kwargs: dict[str, Any], n_epis
         "env_id": env_id,
         "env_kwargs": {key: str(value) for key, value in (env_kwargs or {}).items()},
         "episodes": n_episodes,
-        "success_rate": float(np.nanmean(metrics["success"])),
-        "mean_return": float(np.mean(metrics["returns"])),
-        "mean_discounted_return": float(np.mean(metrics["discounted_returns"])),
-        "mean_flight_distance": float(np.nanmean(metrics["flight_distance"])),
-        "collision_rate": float(np.nanmean(metrics["collision"])),
+        "success_rate": means["success_rate"],
+        "mean_return": means["return"],
+        "mean_discounted_return": means["discounted_return"],
+        "mean_flight_distance": means["flight_distance"],
+        "collision_rate": means["collision_rate"],
         "outcomes": {str(name): int(count) for name, count in zip(*np.unique(metrics["outcomes"], return_counts=True))},
     }
     if forward is not None:

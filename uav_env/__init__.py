@@ -8,19 +8,31 @@ id                                        what
 ``UAVObstacleAvoidanceDynamic-v0``        227x227, 4 of the obstacles move laterally between steps
 ========================================  =====================================================
 
-All accept the keyword arguments of :class:`UAVObstacleAvoidanceEnv` through ``gym.make(id, **kwargs)``.
+All accept the keyword arguments of :class:`UAVObstacleAvoidanceEnv` through ``gym.make(id, **kwargs)``; their
+defaults are :data:`DEFAULTS`. What an RL library may know about the env (action names, info keys, layout
+splits, the reference policies) is exported here from :mod:`uav_env.interface`.
 """
 
 from gymnasium.envs.registration import register, registry
 
-from uav_env.course import APPEARANCE_TABLE, Course, Difficulty, Layout, Solution, generate_layout, solve
+from uav_env import interface
+from uav_env.appearance import APPEARANCE_TABLE
+from uav_env.defaults import DEFAULTS, MAX_EPISODE_STEPS, EnvDefaults
+from uav_env.geometry import Course, Layout
+from uav_env.interface import *  # noqa: F403  (the names an RL library may use)
+from uav_env.layouts import Difficulty, generate_layout
 from uav_env.obstacle_avoidance import UAVObstacleAvoidanceEnv
+from uav_env.solver import Solution, solve
 
 __all__ = [
+    *interface.__all__,
     "APPEARANCE_TABLE",
+    "DEFAULTS",
     "ENV_IDS",
+    "MAX_EPISODE_STEPS",
     "Course",
     "Difficulty",
+    "EnvDefaults",
     "Layout",
     "Solution",
     "UAVObstacleAvoidanceEnv",
@@ -28,7 +40,6 @@ __all__ = [
     "solve",
 ]
 
-MAX_EPISODE_STEPS = 20
 ENV_IDS: dict[str, dict] = {
     "UAVObstacleAvoidance-v0": {},
     "UAVObstacleAvoidanceSmall-v0": {"image_size": 64},

@@ -20,7 +20,8 @@ import cv2
 import numpy as np
 import pybullet as p
 
-from uav_env.course import KIND_HUES, KINDS, Course, Layout
+from uav_env.appearance import KIND_HUES
+from uav_env.geometry import KINDS, Course, Layout
 
 TEXTURE_NAMES = ("tiles", "checker")  # texture index 2 = plain (no texture)
 TEXTURE_PX = 64
@@ -149,7 +150,7 @@ class Scene:
         """Place and colour the obstacles of a layout; apply the appearance of the hall.
 
         :param layout: the layout.
-        :param appearance: one draw of :func:`uav_env.course.sample_appearance`.
+        :param appearance: one draw of :func:`uav_env.appearance.sample_appearance`.
         :return: RGB of each obstacle (also used by the top-down map).
         """
         cid = self.client

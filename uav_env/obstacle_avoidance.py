@@ -2,55 +2,45 @@
 
 from __future__ import annotations
 
+import functools
+import inspect
 import math
-from typing import Any
+from collections.abc import Callable
+from typing import Any, ParamSpec
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from uav_env.appearance import sample_appearance
 from uav_env.camera import Scene, top_down_map
-from uav_env.course import (
-    DEFAULT_KIND_WEIGHTS,
-    FORWARD,
-    KINDS,
-    SPLIT_SIZE,
-    SPLITS,
-    Course,
-    Difficulty,
-    Flight,
-    Layout,
-    Solution,
-    generate_layout,
-    layout_seed,
-    sample_appearance,
-    solve,
-)
+from uav_env.defaults import DEFAULTS as _DEFAULTS
+from uav_env.flight import Flight
+from uav_env.geometry import DEFAULT_KIND_WEIGHTS, FORWARD, KINDS, SPLIT_SIZE, SPLITS, Course, Layout
+from uav_env.layouts import Difficulty, generate_layout, layout_seed
+from uav_env.solver import Solution, solve
 
+P = ParamSpec("P")
 MIN_IMAGE_SIZE = 16
 MAX_IMAGE_SIZE = 1024
 MAX_OBSTACLES = 64
 
-DEFAULTS: dict[str, Any] = dict(
-    image_size=227,
-    n_obstacles=Difficulty().n_obstacles,
-    obstacle_size=Difficulty().obstacle_size,
-    obstacle_kinds=None,
-    randomize_appearance=True,
-    camera_noise=0.0,
-    layout_split="train",
-    reward_finish=10.0,
-    reward_collision=-20.0,
-    reward_forward=2.0,
-    reward_sideways=-1.0,
-    dynamic_obstacles=0,
-    dynamic_speed=Difficulty().dynamic_speed,
-    course_length=12,
-    course_width=8.0,
-    max_steps=20,
-    drone_radius=0.3,
-    fov=90.0,
-)
+# The keyword arguments and their defaults, as a dict (the table itself is uav_env.defaults.DEFAULTS).
+DEFAULTS: dict[str, Any] = _DEFAULTS.as_dict()
+
+
+def _unknown_arguments_raise_value_error(init: Callable[P, None]) -> Callable[P, None]:
+    """Keep the explicit signature (for IDEs and type checkers) and raise ``ValueError`` naming an unknown argument."""
+    allowed = sorted(set(inspect.signature(init).parameters) - {"self"})
+
+    @functools.wraps(init)
+    def checked(*args: P.args, **kwargs: P.kwargs) -> None:
+        unknown = sorted(set(kwargs) - set(allowed))
+        if unknown:
+            raise ValueError(f"unknown argument(s) {unknown}; allowed: {allowed}")
+        init(*args, **kwargs)
+
+    return checked
 
 
 def _pair(name: str, value: Any, lo: float, hi: float, allowed: str) -> tuple[float, float]:
@@ -132,14 +122,34 @@ class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
-    def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
-        unknown = sorted(set(kwargs) - set(DEFAULTS))
-        if unknown:
-            raise ValueError(f"unknown argument(s) {unknown}; allowed: {sorted([*DEFAULTS, 'render_mode'])}")
+    @_unknown_arguments_raise_value_error
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        *,
+        image_size: int | tuple[int, int] = _DEFAULTS.image_size,
+        n_obstacles: int = _DEFAULTS.n_obstacles,
+        obstacle_size: tuple[float, float] = _DEFAULTS.obstacle_size,
+        obstacle_kinds: list[str] | dict[str, float] | None = _DEFAULTS.obstacle_kinds,
+        randomize_appearance: bool = _DEFAULTS.randomize_appearance,
+        camera_noise: float = _DEFAULTS.camera_noise,
+        layout_split: str = _DEFAULTS.layout_split,
+        reward_finish: float = _DEFAULTS.reward_finish,
+        reward_collision: float = _DEFAULTS.reward_collision,
+        reward_forward: float = _DEFAULTS.reward_forward,
+        reward_sideways: float = _DEFAULTS.reward_sideways,
+        dynamic_obstacles: int = _DEFAULTS.dynamic_obstacles,
+        dynamic_speed: tuple[float, float] = _DEFAULTS.dynamic_speed,
+        course_length: int = _DEFAULTS.course_length,
+        course_width: float = _DEFAULTS.course_width,
+        max_steps: int = _DEFAULTS.max_steps,
+        drone_radius: float = _DEFAULTS.drone_radius,
+        fov: float = _DEFAULTS.fov,
+    ) -> None:
+        cfg: dict[str, Any] = {name: value for name, value in locals().items() if name in DEFAULTS}
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, "
                              f"got {render_mode!r}")
-        cfg = {**DEFAULTS, **kwargs}
         self.render_mode = render_mode
         self.image_size = parse_image_size(cfg["image_size"])
         n_obstacles = _int("n_obstacles", cfg["n_obstacles"], 0, MAX_OBSTACLES)

@@ -243,18 +243,10 @@ class AGDQN(DQN):
         if self._collection_state is None or (self._collection_state and self._collection_state[0].shape[0] != n_envs):
             self._collection_state = self.policy.initial_state(n_envs)
         episode_start = th.as_tensor(self._last_episode_starts, device=self.device)
-        with th.no_grad():
-            if self._is_noisy:
-                self.policy.q_net.train(True)
-                self.policy.q_net.q_head.reset_noise()
-            q_values, state_used, self._collection_state = self.policy.step(
-                cast(th.Tensor, obs),
-                self._collection_state,
-                episode_start,
-            )
-        actions = q_values.argmax(dim=1).cpu().numpy()
         epsilon = 1.0 if self.num_timesteps < learning_starts else self.exploration_rate
-        actions = self._explore(actions, epsilon)
+        actions, _, state_used, self._collection_state = self.act(
+            cast(th.Tensor, obs), self._collection_state, episode_start, deterministic=False, epsilon=epsilon
+        )
         self._state_before_action = (
             tuple(s.cpu().numpy() for s in state_used) if self.replay_buffer.state_shapes else ()
         )
@@ -284,6 +276,36 @@ class AGDQN(DQN):
         super()._store_transition(adder, buffer_action, new_obs, reward, dones, infos)
         # SB3's off-policy loop never updates this; the recurrent state resets from it.
         self._last_episode_starts = dones
+
+    def act(
+        self,
+        observation: th.Tensor,
+        state: RecurrentState,
+        episode_start: th.Tensor,
+        deterministic: bool = False,
+        epsilon: float | None = None,
+    ) -> tuple[np.ndarray, th.Tensor, RecurrentState, RecurrentState]:
+        """
+        The one acting step (collection, ``predict``'s exploration, the visualiser): greedy when
+        ``deterministic``; otherwise noisy nets act on sampled weights and the action is epsilon-greedy. The
+        network always runs, so the recurrent state advances on random actions too.
+
+        :param observation: ``(n_envs, *obs_shape)`` tensor
+        :param state: the state after the previous step
+        :param episode_start: ``(n_envs,)``; rows where it is set start from the initial state
+        :param deterministic: greedy actions on the mean weights
+        :param epsilon: probability of a random action when exploring (default ``exploration_rate``)
+        :return: actions ``(n_envs,)``, Q-values ``(n_envs, n_actions)``, the state used for this step (after
+            resets) and the state after it
+        """
+        with th.no_grad():
+            q_values, state_used, next_state = self.policy.step(
+                observation, state, episode_start, sample_noise=not deterministic
+            )
+        actions = q_values.argmax(dim=1).cpu().numpy()
+        if not deterministic:
+            actions = self._explore(actions, self.exploration_rate if epsilon is None else epsilon)
+        return actions, q_values, state_used, next_state
 
     def predict(
         self,

@@ -18,99 +18,38 @@ Metrics an env does not report (CartPole has no flight distance) are NaN in the 
 import csv
 import os
 from collections import deque
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
-from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-# info keys of uav_env (and of SB3/HER for is_success)
-FLIGHT_DISTANCE_KEY = "flight_distance"
-SUCCESS_KEY = "is_success"
-COLLISION_KEY = "collision"
+# The episode loop and its records live in evaluation, the outcome names and the always-forward policy in the
+# UAV adapter; they are re-exported from their old home here.
+from sb3_agdqn.common.evaluation import (
+    EpisodeRecord,
+    _columns,
+    _EpisodeAccumulator,
+    episode_means,
+    evaluate_episodes,
+    summarize,
+)
+from sb3_agdqn.common.uav import EPISODE_OUTCOMES, FORWARD_ACTION, AlwaysForwardPolicy, episode_outcome
 
-
-@dataclass
-class EpisodeRecord:
-    """One finished episode (NaN where the env's ``info`` lacks the key)."""
-
-    env_index: int
-    timestep: int
-    length: int
-    episode_return: float
-    discounted_return: float
-    flight_distance: float
-    success: float
-    collision: float
-
-
-class _EpisodeAccumulator:
-    """Running return, discounted return and length per env of a VecEnv."""
-
-    def __init__(self, n_envs: int, gamma: float) -> None:
-        self.gamma = float(gamma)
-        self.returns = np.zeros(n_envs, dtype=np.float64)
-        self.discounted = np.zeros(n_envs, dtype=np.float64)
-        self.discount = np.ones(n_envs, dtype=np.float64)  # gamma^t for the next reward
-        self.lengths = np.zeros(n_envs, dtype=np.int64)
-
-    def add(self, index: int, reward: float) -> None:
-        self.returns[index] += reward
-        self.discounted[index] += self.discount[index] * reward
-        self.discount[index] *= self.gamma
-        self.lengths[index] += 1
-
-    def finish(self, index: int, info: dict[str, Any], timestep: int) -> EpisodeRecord:
-        record = EpisodeRecord(
-            env_index=index,
-            timestep=timestep,
-            length=int(self.lengths[index]),
-            episode_return=float(self.returns[index]),
-            discounted_return=float(self.discounted[index]),
-            flight_distance=_info_float(info, FLIGHT_DISTANCE_KEY),
-            success=_info_float(info, SUCCESS_KEY),
-            collision=_info_float(info, COLLISION_KEY),
-        )
-        self.returns[index] = self.discounted[index] = 0.0
-        self.discount[index] = 1.0
-        self.lengths[index] = 0
-        return record
-
-
-def _info_float(info: dict[str, Any], key: str) -> float:
-    value = info.get(key)
-    return float("nan") if value is None else float(value)
-
-
-def _nanmean(values: Sequence[float]) -> float | None:
-    array = np.asarray(values, dtype=np.float64)
-    array = array[~np.isnan(array)]
-    return float(array.mean()) if array.size else None
-
-
-def summarize(records: Sequence[EpisodeRecord]) -> dict[str, float]:
-    """
-    Means over episodes, with the logger's key names (metrics no episode reported are left out).
-
-    :param records: finished episodes
-    :return: ``return``, ``discounted_return``, ``length``, ``flight_distance``, ``success_rate``, ``collision_rate``
-    """
-    columns = {
-        "return": [r.episode_return for r in records],
-        "discounted_return": [r.discounted_return for r in records],
-        "length": [float(r.length) for r in records],
-        "flight_distance": [r.flight_distance for r in records],
-        "success_rate": [r.success for r in records],
-        "collision_rate": [r.collision for r in records],
-    }
-    means = {key: _nanmean(values) for key, values in columns.items()}
-    return {key: value for key, value in means.items() if value is not None}
-
+__all__ = [
+    "EPISODE_OUTCOMES",
+    "FORWARD_ACTION",
+    "AlwaysForwardPolicy",
+    "EpisodeEvalCallback",
+    "EpisodeMetricsCallback",
+    "EpisodeRecord",
+    "episode_means",
+    "episode_outcome",
+    "evaluate_episodes",
+    "summarize",
+]
 
 class EpisodeMetricsCallback(BaseCallback):
     """
@@ -206,116 +145,6 @@ class EpisodeMetricsCallback(BaseCallback):
     def as_dict(self) -> dict[str, np.ndarray]:
         """The raw records as columns (``timestep``, ``env_index``, ``episode_return``, ...)."""
         return _columns(self.episodes)
-
-
-# How an episode ended, from its last info and action (UAV env: action 2 is forward). "unknown" where the env's
-# info has no ``collided_with`` (envs other than the UAV env).
-EPISODE_OUTCOMES = ("success", "forward_into_obstacle", "sideways_into_obstacle", "into_wall", "time_out")
-FORWARD_ACTION = 2
-
-
-def episode_outcome(info: dict[str, Any], last_action: int) -> str:
-    """
-    How an episode of the UAV env ended: one of :data:`EPISODE_OUTCOMES`, or ``"unknown"``.
-
-    :param info: the ``info`` of the episode's last step
-    :param last_action: the action of the episode's last step
-    """
-    if "collided_with" not in info:
-        return "unknown"
-    if info.get("is_success"):
-        return "success"
-    hit = info["collided_with"]
-    if hit == "wall":
-        return "into_wall"
-    if hit == "obstacle":
-        return "forward_into_obstacle" if int(last_action) == FORWARD_ACTION else "sideways_into_obstacle"
-    return "time_out"
-
-
-class AlwaysForwardPolicy:
-    """The UAV env's always-forward reference policy, with the ``predict`` interface of :func:`evaluate_episodes`."""
-
-    gamma = 0.999
-
-    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, Any]:
-        return np.full((len(observation),), FORWARD_ACTION), state
-
-
-def _columns(records: Sequence[EpisodeRecord]) -> dict[str, np.ndarray]:
-    names = list(EpisodeRecord.__dataclass_fields__)
-    return {name: np.asarray([getattr(r, name) for r in records]) for name in names}
-
-
-def evaluate_episodes(
-    model: "BaseAlgorithm | AlwaysForwardPolicy",
-    env: gym.Env | VecEnv,
-    n_episodes: int = 10,
-    deterministic: bool = True,
-    gamma: float | None = None,
-) -> dict[str, np.ndarray]:
-    """
-    Run ``n_episodes`` episodes with ``model.predict`` (recurrent state and ``episode_start`` carried) and
-    return the paper's metrics per episode.
-
-    Episodes are spread over the envs of a VecEnv as in SB3's ``evaluate_policy`` (a fixed number per env,
-    so short episodes are not over-represented).
-
-    :param model: a trained model (any SB3 algorithm; recurrent ones get their state back) or
-        :class:`AlwaysForwardPolicy`
-    :param env: a gymnasium env (wrapped in a ``DummyVecEnv``) or a VecEnv
-    :param n_episodes: number of episodes
-    :param deterministic: greedy actions
-    :param gamma: discount of the discounted return; ``None``: ``model.gamma``
-    :return: arrays of length ``n_episodes``: ``returns``, ``discounted_returns``, ``lengths``, ``success``,
-        ``flight_distance``, ``collision`` (NaN where the env does not report it), ``outcomes`` (strings, see
-        :func:`episode_outcome`)
-    """
-    if n_episodes < 1:
-        raise ValueError(f"`n_episodes` must be >= 1, got {n_episodes}")
-    if not isinstance(env, VecEnv):
-        gym_env = env  # the lambda does not keep the narrowed type
-        env = DummyVecEnv([lambda: Monitor(gym_env)])
-    gamma = float(getattr(model, "gamma", 1.0)) if gamma is None else gamma
-    n_envs = env.num_envs
-    targets = np.array([(n_episodes + i) // n_envs for i in range(n_envs)], dtype=np.int64)
-    counts = np.zeros(n_envs, dtype=np.int64)
-    accumulator = _EpisodeAccumulator(n_envs, gamma)
-    records: list[EpisodeRecord] = []
-    outcomes: list[str] = []
-    observations = env.reset()
-    state = None
-    episode_starts = np.ones(n_envs, dtype=bool)
-    steps = 0
-    while (counts < targets).any():
-        actions, state = model.predict(
-            observations,  # type: ignore[arg-type]
-            state=state,
-            episode_start=episode_starts,
-            deterministic=deterministic,
-        )
-        observations, rewards, dones, infos = env.step(actions)
-        steps += n_envs
-        episode_starts = np.asarray(dones, dtype=bool)
-        for index in range(n_envs):
-            if counts[index] >= targets[index]:
-                continue
-            accumulator.add(index, float(rewards[index]))
-            if dones[index]:
-                records.append(accumulator.finish(index, infos[index], steps))
-                outcomes.append(episode_outcome(infos[index], int(np.asarray(actions).reshape(-1)[index])))
-                counts[index] += 1
-    columns = _columns(records)
-    return {
-        "returns": columns["episode_return"].astype(np.float64),
-        "discounted_returns": columns["discounted_return"].astype(np.float64),
-        "lengths": columns["length"].astype(np.int64),
-        "success": columns["success"].astype(np.float64),
-        "flight_distance": columns["flight_distance"].astype(np.float64),
-        "collision": columns["collision"].astype(np.float64),
-        "outcomes": np.asarray(outcomes, dtype=str),
-    }
 
 
 class EpisodeEvalCallback(EvalCallback):

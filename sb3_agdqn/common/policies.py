@@ -171,7 +171,7 @@ class RecurrentQPolicy(BasePolicy):
         return self.q_net(observation).argmax(dim=1)
 
     def step(
-        self, observation: th.Tensor, state: RecurrentState, episode_start: th.Tensor
+        self, observation: th.Tensor, state: RecurrentState, episode_start: th.Tensor, sample_noise: bool = False
     ) -> tuple[th.Tensor, RecurrentState, RecurrentState]:
         """
         One acting step for a batch of envs.
@@ -179,9 +179,14 @@ class RecurrentQPolicy(BasePolicy):
         :param observation: ``(n_envs, *obs_shape)`` tensor
         :param state: the state after the previous step
         :param episode_start: ``(n_envs,)``; rows where it is set start from the initial state
+        :param sample_noise: noisy nets act on freshly sampled weights (exploring) instead of the mean weights;
+            no effect without ``noisy=True``. The one place of the noisy-net switch.
         :return: Q-values ``(n_envs, n_actions)``, the state used for this step (after resets: what the
             replay buffer stores), and the state after it
         """
+        if sample_noise and self.head_kwargs["noisy"]:
+            self.q_net.train(True)
+            self.q_net.q_head.reset_noise()
         state = self.q_net.reset_state(state, episode_start)
         out, new_state = self.q_net.unroll(observation.unsqueeze(1), state)
         return self.q_net.q_values(out[:, 0]), state, new_state
@@ -227,13 +232,14 @@ class RecurrentQPolicy(BasePolicy):
         starts = np.zeros(n_envs, dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool)
         if starts.shape != (n_envs,):
             raise ValueError(f"`episode_start` must have shape ({n_envs},), got {starts.shape}")
-        if not deterministic and self.head_kwargs["noisy"]:
-            # Noisy nets act on sampled weights when exploring, on the mean weights when deterministic.
-            self.q_net.train(True)
-            self.q_net.q_head.reset_noise()
         with th.no_grad():
             state_tensor = self.state_to_tensor(state, n_envs)
-            q_values, _, next_state = self.step(obs_tensor, state_tensor, th.as_tensor(starts, device=self.device))  # type: ignore[arg-type]
+            q_values, _, next_state = self.step(
+                obs_tensor,  # type: ignore[arg-type]
+                state_tensor,
+                th.as_tensor(starts, device=self.device),
+                sample_noise=not deterministic,  # noisy nets: sampled weights when exploring, mean ones otherwise
+            )
         actions = q_values.argmax(dim=1).cpu().numpy()
         if not vectorized:
             actions = actions.squeeze(axis=0)

@@ -7,16 +7,15 @@ evaluation is layout ``k`` of the ``"eval"`` split (layouts never seen in traini
 """
 
 import warnings
-from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.preprocessing import is_image_space, is_image_space_channels_first
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecFrameStack, VecTransposeImage
 
-from sb3_agdqn.common.callbacks import FORWARD_ACTION
+from sb3_agdqn.common.evaluation import episode_means, evaluate_episodes
+from sb3_agdqn.common.uav import is_uav, is_uav_id, reference_policies
 
 
 def import_env_packages() -> None:
@@ -34,16 +33,10 @@ def import_env_packages() -> None:
         )
 
 
-def is_uav(env: gym.Env) -> bool:
-    """True for the project's UAV env (it has layout splits and a solver)."""
-    return hasattr(env.unwrapped, "layout_split") and hasattr(env.unwrapped, "solve")
-
-
 def eval_env_kwargs(env_id: str, env_kwargs: dict[str, Any]) -> dict[str, Any]:
     """The evaluation env's keyword arguments: the training ones on the unseen ``"eval"`` layouts (UAV ids)."""
     import_env_packages()
-    spec = gym.spec(env_id)
-    if "uav_env" in str(spec.entry_point):
+    if is_uav_id(env_id):
         return {**env_kwargs, "layout_split": "eval"}
     return dict(env_kwargs)
 
@@ -122,8 +115,8 @@ def restart_eval_env(env: VecEnv) -> None:
     env.env_method("restart")
 
 
-def _discounted(rewards: list[float], gamma: float) -> float:
-    return float(sum(r * gamma**t for t, r in enumerate(rewards)))
+# The metrics of an anchor, in the order the report reads them.
+ANCHOR_METRICS = ("discounted_return", "return", "success_rate", "flight_distance", "collision_rate")
 
 
 def compute_anchors(
@@ -144,45 +137,12 @@ def compute_anchors(
     """
     kwargs = eval_env_kwargs(env_id, env_kwargs)
     env = FixedEpisodes(gym.make(env_id, **kwargs), eval_seed)
-    rng = np.random.default_rng(eval_seed)
-    policies: dict[str, Callable[[gym.Env], list[int] | None]] = {"random": lambda e: None}
-    if is_uav(env):  # "forward" and the solver only make sense for the UAV env
-        policies["forward"] = lambda e: None
-        policies["optimal"] = lambda e: list(e.unwrapped.solve().actions)  # type: ignore[attr-defined]
     anchors: dict[str, dict[str, float]] = {}
     try:
-        for name, plan_of in policies.items():
+        for name, policy in reference_policies(env, seed=eval_seed).items():
             env.restart()
-            rows = []
-            for _ in range(n_episodes):
-                env.reset()
-                plan = plan_of(env)
-                rewards: list[float] = []
-                info: dict[str, Any] = {}
-                done = False
-                while not done:
-                    if name == "random":
-                        action = int(rng.integers(env.action_space.n))  # type: ignore[attr-defined]
-                    elif name == "forward":
-                        action = FORWARD_ACTION
-                    else:
-                        assert plan is not None
-                        action = plan[len(rewards)] if len(rewards) < len(plan) else FORWARD_ACTION
-                    _, reward, terminated, truncated, info = env.step(action)
-                    rewards.append(float(reward))
-                    done = terminated or truncated
-                rows.append((
-                    _discounted(rewards, gamma),
-                    float(sum(rewards)),
-                    float(info.get("is_success", np.nan)),
-                    float(info.get("flight_distance", np.nan)),
-                    float(info.get("collision", np.nan)),
-                ))
-            means = np.mean(np.array(rows, dtype=np.float64), axis=0)
-            anchors[name] = dict(zip(
-                ("discounted_return", "return", "success_rate", "flight_distance", "collision_rate"),
-                (float(v) for v in means),
-            ))
+            means = episode_means(evaluate_episodes(policy, env, n_episodes, gamma=gamma))
+            anchors[name] = {key: means[key] for key in ANCHOR_METRICS}
     finally:
         env.close()
     return anchors

@@ -15,9 +15,10 @@ they spin against training runs on the same cores (over an hour instead of 92 s 
 """
 
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
+import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
@@ -69,30 +70,34 @@ def glimpse_usage(model: AGDQN, env: VecEnv, n_episodes: int) -> dict[str, float
     if "locations" not in policy.state_names:
         return None
     height, width = policy.observation_space.shape[-2:]  # type: ignore[index]  # channel-first images
-    observation = cast(np.ndarray, env.reset())
-    obs_tensor, _ = policy.obs_to_tensor(observation)
-    seen = policy.q_net.diagnostics(obs_tensor, policy.initial_state(1))  # type: ignore[arg-type]
+    blank = th.zeros((1, *policy.observation_space.shape), dtype=th.uint8)  # type: ignore[misc]
+    seen = policy.q_net.diagnostics(blank, policy.initial_state(1))  # the initial layout and the glimpse size
     assert seen.glimpse_size is not None and seen.locations is not None
+    initial = seen.locations[0].cpu().numpy()
     half = np.array([seen.glimpse_size / width, seen.glimpse_size / height])  # in [-1, 1] units
     pixels = np.array([width, height]) / 2  # [-1, 1] units -> pixels
     per_step: dict[int, list[np.ndarray]] = {}
-    centre, padding, moved = [], [], []
-    for _ in range(n_episodes):
-        state, start, t, done = None, np.ones(1, dtype=bool), 0, False
-        locations = seen.locations[0].cpu().numpy()
-        while not done:
-            centre.append(bool(np.any(np.all(np.abs(locations) <= half, axis=1))))
-            inside = np.clip(np.minimum(locations + half, 1) - np.maximum(locations - half, -1), 0, None) / (2 * half)
-            padding.append(float(1 - inside.prod(axis=1).mean()))
-            per_step.setdefault(t, []).append(locations)
-            action, state = model.predict(observation, state=state, episode_start=start, deterministic=True)
-            stepped, _, dones, _ = env.step(action)
-            observation = cast(np.ndarray, stepped)
-            assert state is not None
-            new, done = policy.state_entry(state, "locations")[0], bool(dones[0])  # the next step's centres
-            if not done:
-                moved.append(float(np.linalg.norm((new - locations) * pixels, axis=1).mean()))
-            locations, start, t = new, np.zeros(1, dtype=bool), t + 1
+    centre: list[bool] = []
+    padding: list[float] = []
+    moved: list[float] = []
+    t = 0
+
+    def look(step: dict[str, Any]) -> None:
+        nonlocal t
+        if step["episode_starts"][0]:
+            t = 0
+        # The glimpse centres this step cut (the initial layout at an episode start) and the next step's.
+        used = initial if step["episode_starts"][0] else policy.state_entry(step["previous_state"], "locations")[0]
+        centre.append(bool(np.any(np.all(np.abs(used) <= half, axis=1))))
+        inside = np.clip(np.minimum(used + half, 1) - np.maximum(used - half, -1), 0, None) / (2 * half)
+        padding.append(float(1 - inside.prod(axis=1).mean()))
+        per_step.setdefault(t, []).append(used)
+        if not step["dones"][0]:
+            new = policy.state_entry(step["state"], "locations")[0]
+            moved.append(float(np.linalg.norm((new - used) * pixels, axis=1).mean()))
+        t += 1
+
+    evaluate_episodes(model, env, n_episodes, deterministic=True, step_callback=look)
     spreads = [np.stack(locs).std(axis=0) * pixels for locs in per_step.values() if len(locs) > 1]
     nan = float("nan")
     return dict(centre_seen=float(np.mean(centre)), padding=float(np.mean(padding)),

@@ -38,7 +38,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_agdqn.common.callbacks import evaluate_episodes
+from sb3_agdqn.common.evaluation import episode_means, evaluate_episodes
 from sb3_agdqn.experiments.envs import make_eval_env, make_train_env, restart_eval_env
 
 ALGORITHM_CLASSES: dict[str, str] = {
@@ -302,11 +302,10 @@ class _Run:
         # The scheduled step this evaluation stands for (curves of all seeds align on it); an evaluation off
         # the schedule (the final one after an uneven budget) stands for its own step.
         eval_step = freq * (t // freq) if t >= self.next_eval else t
+        means = episode_means(episodes)
         row = dict(
             eval_step=float(eval_step), timesteps=float(t), train_wall_s=train_wall_s, wall_s=wall_s,
-            discounted_return=_nanmean(episodes["discounted_returns"]), **{"return": _nanmean(episodes["returns"])},
-            success_rate=_nanmean(episodes["success"]), flight_distance=_nanmean(episodes["flight_distance"]),
-            collision_rate=_nanmean(episodes["collision"]), length=_nanmean(episodes["lengths"]),
+            **{key: means[key] for key in CURVE_COLUMNS[4:]},  # the metric columns
         )
         self.rows.append(row)
         write_curve(self.dir / "curve.csv", self.rows)
@@ -332,10 +331,6 @@ class _Run:
         self.next_checkpoint = self.spec.checkpoint_freq * (t // self.spec.checkpoint_freq + 1)
 
 
-def _nanmean(values: np.ndarray) -> float:
-    values = np.asarray(values, dtype=np.float64)
-    values = values[~np.isnan(values)]
-    return float(values.mean()) if values.size else math.nan
 
 
 def _remove_other_checkpoints(run_dir: Path, keep: str | None) -> None:
