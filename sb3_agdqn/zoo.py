@@ -35,8 +35,6 @@ import argparse
 import contextlib
 import importlib
 import importlib.util
-import json
-import math
 import sys
 import types
 from collections.abc import Callable, Iterator, Sequence
@@ -54,8 +52,6 @@ import sb3_agdqn
 import sb3_agdqn.common.wrappers
 from sb3_agdqn.agdqn.agdqn import AGDQN
 from sb3_agdqn.common.callbacks import EpisodeEvalCallback, EpisodeMetricsCallback
-from sb3_agdqn.common.evaluation import episode_means, evaluate_episodes
-from sb3_agdqn.common.uav import AlwaysForwardPolicy, is_uav
 
 if TYPE_CHECKING:  # rl_zoo3 is optional and imported lazily
     from rl_zoo3.exp_manager import ExperimentManager
@@ -218,7 +214,8 @@ def register() -> None:
     rl_zoo3.exp_manager.EvalCallback = EpisodeEvalCallback  # type: ignore[misc, assignment]
 
 
-def _experiment_manager_class() -> type[ExperimentManager]:
+def _experiment_manager_class(final_eval_episodes: int = 0) -> type[ExperimentManager]:
+    """The zoo's ExperimentManager for the sb3_agdqn keys; ``final_eval_episodes > 0`` evaluates after training."""
     from rl_zoo3.exp_manager import ExperimentManager
 
     class AGDQNExperimentManager(ExperimentManager):
@@ -279,13 +276,11 @@ def _experiment_manager_class() -> type[ExperimentManager]:
 
         def save_trained_model(self, model: Any) -> None:
             super().save_trained_model(model)
-            if FINAL_EVALUATION["episodes"] > 0:
+            if final_eval_episodes > 0:
+                from sb3_agdqn.experiments.final_eval import final_evaluation
+
                 final_evaluation(
-                    model,
-                    self.env_name.gym_id,
-                    self.eval_env_kwargs,
-                    FINAL_EVALUATION["episodes"],
-                    Path(self.save_path),
+                    model, self.env_name.gym_id, self.eval_env_kwargs, final_eval_episodes, Path(self.save_path)
                 )
 
         def _preprocess_hyperparams(self, hyperparams: dict[str, Any]) -> Any:
@@ -387,96 +382,23 @@ def _argv(argv: list[str]) -> Iterator[None]:
         sys.argv = saved
 
 
-# Episodes of the evaluation after training (``--final-eval N``, an option of this entry point, not rl_zoo3's).
-FINAL_EVALUATION = {"episodes": 0}
+def __getattr__(name: str) -> Any:
+    """Old names of release 0.1.0: the final evaluation and its statistic moved to ``sb3_agdqn.experiments``."""
+    if name == "final_evaluation":
+        from sb3_agdqn.experiments.final_eval import final_evaluation
+
+        return final_evaluation
+    if name == "mcnemar_exact_p":
+        from sb3_agdqn.experiments.stats import mcnemar_exact_p
+
+        return mcnemar_exact_p
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def final_evaluation(model: Any, env_id: str, env_kwargs: dict[str, Any], n_episodes: int, save_path: Path) -> dict:
-    """
-    Evaluate a trained model on ``n_episodes`` episodes of the eval env (for the UAV configs: unseen layouts),
-    print the paper's metrics and write them to ``final_eval.json`` in the run folder.
-
-    :param model: the trained model
-    :param env_id: env id
-    :param env_kwargs: kwargs of the eval env (the config's ``eval_env_kwargs`` merged in)
-    :param n_episodes: number of episodes
-    :param save_path: run folder
-    :return: the summary written
-    """
-    import gymnasium as gym
-
-    env = gym.make(env_id, **(env_kwargs or {}))
-    env.reset(seed=12_345)  # seeds the layout draw of the eval episodes
-    metrics = evaluate_episodes(model, env, n_episodes=n_episodes, deterministic=True)
-    means = episode_means(metrics)
-    forward = None
-    if is_uav(env):
-        # UAV env: the always-forward policy on the same episodes (the reset draws layouts and appearances
-        # only, so the same seed replays them), for a paired comparison.
-        env.reset(seed=12_345)
-        forward = evaluate_episodes(AlwaysForwardPolicy(), env, n_episodes=n_episodes, gamma=float(model.gamma))
-    env.close()
-    summary: dict[str, Any] = {
-        "env_id": env_id,
-        "env_kwargs": {key: str(value) for key, value in (env_kwargs or {}).items()},
-        "episodes": n_episodes,
-        "success_rate": means["success_rate"],
-        "mean_return": means["return"],
-        "mean_discounted_return": means["discounted_return"],
-        "mean_flight_distance": means["flight_distance"],
-        "collision_rate": means["collision_rate"],
-        "outcomes": {str(name): int(count) for name, count in zip(*np.unique(metrics["outcomes"], return_counts=True))},
-    }
-    if forward is not None:
-        agent_won, forward_won = metrics["success"] == 1.0, forward["success"] == 1.0
-        agent_only, forward_only = int(np.sum(agent_won & ~forward_won)), int(np.sum(forward_won & ~agent_won))
-        summary["always_forward_same_episodes"] = {
-            "success_rate": float(np.mean(forward_won)),
-            "mean_return": float(np.mean(forward["returns"])),
-            "mean_discounted_return": float(np.mean(forward["discounted_returns"])),
-            # Paired counts: episodes only the agent finished, and only always-forward finished.
-            "agent_only_successes": agent_only,
-            "forward_only_successes": forward_only,
-            "mcnemar_exact_p": mcnemar_exact_p(agent_only, forward_only),
-        }
-    (save_path / "final_eval.json").write_text(json.dumps(summary, indent=2))
-    print(
-        f"Final evaluation on {n_episodes} episodes of {env_id} {summary['env_kwargs']}: "
-        f"success rate {summary['success_rate']:.1%}, mean return {summary['mean_return']:.2f}, "
-        f"discounted return {summary['mean_discounted_return']:.2f}, "
-        f"flight distance {summary['mean_flight_distance']:.2f} m, collisions {summary['collision_rate']:.1%}; "
-        f"episode ends: {summary['outcomes']}"
-    )
-    if forward is not None:
-        paired = summary["always_forward_same_episodes"]
-        print(
-            f"Always-forward on the same episodes: success rate {paired['success_rate']:.1%}, mean return "
-            f"{paired['mean_return']:.2f}; finished by the agent only {paired['agent_only_successes']}, "
-            f"by always-forward only {paired['forward_only_successes']} (exact McNemar p = "
-            f"{paired['mcnemar_exact_p']:.2g})"
-        )
-    return summary
-
-
-def mcnemar_exact_p(b: int, c: int) -> float:
-    """
-    Two-sided exact McNemar test of paired successes: ``b`` episodes only the first policy finished, ``c`` only
-    the second; the p-value of ``min(b, c)`` or fewer under Binomial(b + c, 1/2), doubled (1.0 when b + c = 0).
-
-    :param b: discordant pairs won by the first policy
-    :param c: discordant pairs won by the second
-    """
-    n = b + c
-    if n == 0:
-        return 1.0
-    tail = sum(math.comb(n, k) for k in range(min(b, c) + 1)) / 2**n
-    return float(min(1.0, 2 * tail))
-
-
-def _pop_final_eval(argv: list[str]) -> list[str]:
+def _pop_final_eval(argv: list[str]) -> tuple[list[str], int]:
+    """``argv`` without ``--final-eval N``, and N (0 without the option)."""
     if "--final-eval" not in argv:
-        FINAL_EVALUATION["episodes"] = 0
-        return argv
+        return argv, 0
     index = argv.index("--final-eval")
     try:
         episodes = int(argv[index + 1])
@@ -484,8 +406,7 @@ def _pop_final_eval(argv: list[str]) -> list[str]:
         raise ZooConfigError("--final-eval needs a number of episodes, e.g. --final-eval 100") from None
     if episodes < 1:
         raise ZooConfigError(f"--final-eval must be >= 1, got {episodes}")
-    FINAL_EVALUATION["episodes"] = episodes
-    return argv[:index] + argv[index + 2 :]
+    return argv[:index] + argv[index + 2 :], episodes
 
 
 def train(argv: list[str]) -> None:
@@ -497,11 +418,11 @@ def train(argv: list[str]) -> None:
     """
     import rl_zoo3.train
 
-    argv = _pop_final_eval(list(argv))
+    argv, final_eval_episodes = _pop_final_eval(list(argv))
     argv = _check_algo(argv)
     _check_env(argv, "CartPole-v1")
     _check_tensorboard(argv)
-    rl_zoo3.train.ExperimentManager = _experiment_manager_class()  # type: ignore[misc]
+    rl_zoo3.train.ExperimentManager = _experiment_manager_class(final_eval_episodes)  # type: ignore[misc]
     with _argv(["python -m sb3_agdqn.zoo train", *argv]):
         rl_zoo3.train.train()
 

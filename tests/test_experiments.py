@@ -18,7 +18,12 @@ from sb3_agdqn.experiments.__main__ import main
 from sb3_agdqn.experiments.failures import study_failures
 from sb3_agdqn.experiments.report import ReportError, load_runs, study_env
 from sb3_agdqn.experiments.runs import RunSpecMismatch, atomic_write, read_curve
-from sb3_agdqn.experiments.stats import bootstrap_band, bootstrap_ranks, probability_of_improvement
+from sb3_agdqn.experiments.stats import (
+    bootstrap_band,
+    bootstrap_ranks,
+    mcnemar_exact_p,
+    probability_of_improvement,
+)
 from sb3_agdqn.experiments.studies import REPO_CONFIG_DIR, StudyError, parse_set
 
 TINY = {"*": dict(learning_starts=150, buffer_size=400, batch_size=4, target_update_interval=100)}
@@ -332,3 +337,10 @@ def test_report_line_survives_a_result_without_timings(capsys):
     result = {"run": "ddqn/seed_1", "status": "skipped", "num_timesteps": 20000, "train_wall_s": None}
     assert _report(result, verbose=1) is result
     assert "skipped ddqn/seed_1: 20000 steps, 0s" in capsys.readouterr().out
+
+
+def test_mcnemar_exact_p_hand_values():
+    assert mcnemar_exact_p(0, 0) == 1.0
+    assert mcnemar_exact_p(18, 2) == pytest.approx(2 * (1 + 20 + 190) / 2**20)
+    assert mcnemar_exact_p(2, 18) == mcnemar_exact_p(18, 2)
+    assert mcnemar_exact_p(3, 3) == 1.0

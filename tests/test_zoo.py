@@ -271,10 +271,3 @@ def test_missing_policy_falls_back_to_the_keys_default(tmp_path, monkeypatch, ca
     with pytest.raises(ValueError, match="MlpPolicy"):
         zoo.main(["train", "--algo", "ddqn", "--env", "CartPole-v1", "-conf", str(path), "-n", "10", "-f", "logs",
                   "--eval-freq", "-1"])  # fmt: skip
-
-
-def test_mcnemar_exact_p_hand_values():
-    assert zoo.mcnemar_exact_p(0, 0) == 1.0
-    assert zoo.mcnemar_exact_p(18, 2) == pytest.approx(2 * (1 + 20 + 190) / 2**20)
-    assert zoo.mcnemar_exact_p(2, 18) == zoo.mcnemar_exact_p(18, 2)
-    assert zoo.mcnemar_exact_p(3, 3) == 1.0

@@ -8,6 +8,7 @@ fails at import), so these ~40 lines replace it; the definitions follow rliable'
 task (stratified) and takes percentiles of the statistic.
 """
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -150,3 +151,18 @@ def probability_of_improvement(x: np.ndarray | list[float], y: np.ndarray | list
     if a.size == 0 or b.size == 0:
         raise ValueError("both algorithms need at least one score")
     return float(((a[:, None] > b[None, :]) + 0.5 * (a[:, None] == b[None, :])).mean())
+
+
+def mcnemar_exact_p(b: int, c: int) -> float:
+    """
+    Two-sided exact McNemar test of paired successes: ``b`` episodes only the first policy finished, ``c`` only
+    the second; the p-value of ``min(b, c)`` or fewer under Binomial(b + c, 1/2), doubled (1.0 when b + c = 0).
+
+    :param b: discordant pairs won by the first policy
+    :param c: discordant pairs won by the second
+    """
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, k) for k in range(min(b, c) + 1)) / 2**n
+    return float(min(1.0, 2 * tail))

@@ -1,0 +1,82 @@
+"""
+The evaluation after training of ``python -m sb3_agdqn.zoo train --final-eval N``: the trained model on N
+episodes of the eval env (for the UAV configs: unseen layouts) and, for the UAV env, the always-forward policy
+on the same episodes with a paired (McNemar) comparison; written to ``final_eval.json`` in the run folder.
+"""
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_agdqn.common.evaluation import episode_means, evaluate_episodes
+from sb3_agdqn.common.uav import AlwaysForwardPolicy, is_uav
+from sb3_agdqn.experiments.stats import mcnemar_exact_p
+
+
+def final_evaluation(model: Any, env_id: str, env_kwargs: dict[str, Any], n_episodes: int, save_path: Path) -> dict:
+    """
+    Evaluate a trained model on ``n_episodes`` episodes of the eval env (for the UAV configs: unseen layouts),
+    print the paper's metrics and write them to ``final_eval.json`` in the run folder.
+
+    :param model: the trained model
+    :param env_id: env id
+    :param env_kwargs: kwargs of the eval env (the config's ``eval_env_kwargs`` merged in)
+    :param n_episodes: number of episodes
+    :param save_path: run folder
+    :return: the summary written
+    """
+    import gymnasium as gym
+
+    env = gym.make(env_id, **(env_kwargs or {}))
+    env.reset(seed=12_345)  # seeds the layout draw of the eval episodes
+    metrics = evaluate_episodes(model, env, n_episodes=n_episodes, deterministic=True)
+    means = episode_means(metrics)
+    forward = None
+    if is_uav(env):
+        # UAV env: the always-forward policy on the same episodes (the reset draws layouts and appearances
+        # only, so the same seed replays them), for a paired comparison.
+        env.reset(seed=12_345)
+        forward = evaluate_episodes(AlwaysForwardPolicy(), env, n_episodes=n_episodes, gamma=float(model.gamma))
+    env.close()
+    summary: dict[str, Any] = {
+        "env_id": env_id,
+        "env_kwargs": {key: str(value) for key, value in (env_kwargs or {}).items()},
+        "episodes": n_episodes,
+        "success_rate": means["success_rate"],
+        "mean_return": means["return"],
+        "mean_discounted_return": means["discounted_return"],
+        "mean_flight_distance": means["flight_distance"],
+        "collision_rate": means["collision_rate"],
+        "outcomes": {str(name): int(count) for name, count in zip(*np.unique(metrics["outcomes"], return_counts=True))},
+    }
+    if forward is not None:
+        agent_won, forward_won = metrics["success"] == 1.0, forward["success"] == 1.0
+        agent_only, forward_only = int(np.sum(agent_won & ~forward_won)), int(np.sum(forward_won & ~agent_won))
+        summary["always_forward_same_episodes"] = {
+            "success_rate": float(np.mean(forward_won)),
+            "mean_return": float(np.mean(forward["returns"])),
+            "mean_discounted_return": float(np.mean(forward["discounted_returns"])),
+            # Paired counts: episodes only the agent finished, and only always-forward finished.
+            "agent_only_successes": agent_only,
+            "forward_only_successes": forward_only,
+            "mcnemar_exact_p": mcnemar_exact_p(agent_only, forward_only),
+        }
+    (save_path / "final_eval.json").write_text(json.dumps(summary, indent=2))
+    print(
+        f"Final evaluation on {n_episodes} episodes of {env_id} {summary['env_kwargs']}: "
+        f"success rate {summary['success_rate']:.1%}, mean return {summary['mean_return']:.2f}, "
+        f"discounted return {summary['mean_discounted_return']:.2f}, "
+        f"flight distance {summary['mean_flight_distance']:.2f} m, collisions {summary['collision_rate']:.1%}; "
+        f"episode ends: {summary['outcomes']}"
+    )
+    if forward is not None:
+        paired = summary["always_forward_same_episodes"]
+        print(
+            f"Always-forward on the same episodes: success rate {paired['success_rate']:.1%}, mean return "
+            f"{paired['mean_return']:.2f}; finished by the agent only {paired['agent_only_successes']}, "
+            f"by always-forward only {paired['forward_only_successes']} (exact McNemar p = "
+            f"{paired['mcnemar_exact_p']:.2g})"
+        )
+    return summary
