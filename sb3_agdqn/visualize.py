@@ -17,6 +17,9 @@ The policy is driven step by step through :meth:`AGDQN.act` (the algorithm's one
 recurrent state and ``episode_start`` exactly as ``AGDQN.predict`` does, so the glimpses drawn are the
 locations stored in the state passed *into* that step (the ones the Spatial Transformer cut); the
 locations, attention weights and layout come from the encoder's ``diagnostics`` for that same step and state.
+
+Over 400 lines: one tool (recording, drawing, the command line); the drawing helpers are the candidate to
+split off next.
 """
 
 from __future__ import annotations

@@ -27,6 +27,9 @@ module:
 Config files: ``zoo_configs/`` at the repository root (found relative to this package, which works for
 the editable install the README uses); a ``sb3_agdqn/zoo_configs/`` folder (package data) is looked up
 too, so the files can be shipped inside the wheel later.
+
+Over 400 lines on purpose: wiring only, but rl_zoo3 needs many small adapters (algorithm keys, config checks,
+the ExperimentManager subclass, enjoy's loader, argv handling) that only make sense together.
 """
 
 from __future__ import annotations

@@ -1,4 +1,9 @@
-"""Tests of the UAV obstacle-avoidance environment (uav_env)."""
+"""
+Tests of the UAV obstacle-avoidance environment (uav_env).
+
+Over 400 lines on purpose: one env, one test module (spaces, dynamics, layouts, solver, appearance, input
+checks); the interface exports have their own module, test_env_interface.py.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,9 @@
-"""Tests of the sequence replay buffers: hand-built cases, property tests against a reference model, PER."""
+"""
+Tests of the sequence replay buffers: hand-built cases, property tests against a reference model, PER.
+
+Over 400 lines on purpose: hand-built cases, property tests against a reference model and PER share that
+reference model.
+"""
 
 # The buffers draw from SB3's global numpy RNG (seeded by set_random_seed), so the tests seed that one.
 # ruff: noqa: NPY002

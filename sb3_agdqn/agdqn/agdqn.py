@@ -1,4 +1,9 @@
-"""AGDQN: a recurrent (sequence-replay) DQN for Stable-Baselines3 that trains AG-DQN, DARQN, DRQN and Double DQN."""
+"""
+AGDQN: a recurrent (sequence-replay) DQN for Stable-Baselines3 that trains AG-DQN, DARQN, DRQN and Double DQN.
+
+Over 400 lines on purpose: the one algorithm class; SB3 spreads its hooks (_setup_model, _sample_action,
+train, save/load) over one subclass, and they share its state.
+"""
 
 import io
 import json

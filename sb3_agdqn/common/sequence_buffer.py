@@ -13,6 +13,9 @@ A step is *trainable* when it is written and its successor is known: the episode
 next step of the same episode is written. The newest step of an unfinished episode is therefore not
 trainable until the next ``add``. Sequences never read past the write head (the oldest slot, about to
 be overwritten, is never a continuation of the newest one), never another env, never another episode.
+
+Over 400 lines on purpose: the storage layout, the window lookup and the prioritized variant share one index
+arithmetic that is easiest to check in one file.
 """
 
 import warnings

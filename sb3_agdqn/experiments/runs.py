@@ -13,6 +13,9 @@ resume uses only when ``checkpoint.json`` (the pointer, written last) names it, 
 leaves the previous checkpoint usable. A run without ``final.json`` restarts from the checkpoint the pointer
 names: ``load``, ``load_replay_buffer``, ``learn(reset_num_timesteps=False)``; evaluation rows written after
 that checkpoint are dropped (they are redone).
+
+Over 400 lines on purpose: the run spec, its folder format and the resumable runner are one protocol (what a
+checkpoint holds is what a resume reads).
 """
 
 import csv

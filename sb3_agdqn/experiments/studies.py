@@ -14,6 +14,9 @@ only the RecurrentPPO peer, which has no YAML, uses :data:`FALLBACK_CONFIGS` (``
 - ``glimpses`` (Table 2, Figs. 6-8, 10): AG-DQN with the six glimpse settings scaled to the image, keeping
   the coverages 8 / 32 / 48 % (:func:`glimpse_settings`).
 - ``extensions`` (Fig. 9): AG-DQN alone, with dueling, PER, noisy nets, C51, each alone, and all together.
+
+Over 400 lines on purpose: the study definitions, their config resolution and the spec listing are one table
+read together; splitting them would scatter one study over files.
 """
 
 import copy
