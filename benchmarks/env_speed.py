@@ -23,7 +23,8 @@ import pybullet
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 import uav_env  # noqa: F401  (registers the ids)
-from uav_env.course import FORWARD, generate_layout, layout_seed
+from uav_env.geometry import FORWARD
+from uav_env.layouts import generate_layout, layout_seed
 
 
 def speed(size: int, n_steps: int, n_reset: int, blocks: int = 10) -> dict[str, float]:

@@ -3,7 +3,7 @@ How the trained agents of a study fail: every evaluation episode's end, by kind.
 
 For each finished run with its ``model.zip``, the greedy policy flies the study's fixed unseen-layout episodes
 (the first ``n_episodes`` of them, the same for every run) and each episode is classified by
-:func:`sb3_agdqn.common.callbacks.episode_outcome`: success, forward into an obstacle (one that was in the
+:func:`sb3_agdqn.common.uav.episode_outcome`: success, forward into an obstacle (one that was in the
 camera's view), sideways into an obstacle (possibly out of view: a memory failure), into a side wall, or out
 of time. The always-forward policy on the same episodes is the reference row.
 
