@@ -47,13 +47,17 @@ NETS_COMPAT = tuple(
 )
 
 
+# The users of the algorithm: nothing below them imports them.
+TOOLS = ("sb3_agdqn.experiments", "sb3_agdqn.zoo", "sb3_agdqn.visualize", "sb3_agdqn.frames")
+
+
 @pytest.mark.parametrize(
     ("package", "forbidden"),
     [
         ("uav_env", ("sb3_agdqn",)),
         ("sb3_agdqn.nets", ("sb3_agdqn.common", "sb3_agdqn.agdqn", "sb3_agdqn.experiments", "sb3_agdqn.zoo")),
-        ("sb3_agdqn.common", ("sb3_agdqn.agdqn", "sb3_agdqn.experiments", "sb3_agdqn.zoo", "sb3_agdqn.visualize")),
-        ("sb3_agdqn.agdqn", ("sb3_agdqn.experiments", "sb3_agdqn.zoo", "sb3_agdqn.visualize")),
+        ("sb3_agdqn.common", ("sb3_agdqn.agdqn", *TOOLS)),
+        ("sb3_agdqn.agdqn", TOOLS),
     ],
 )
 def test_package_does_not_import(package, forbidden):
