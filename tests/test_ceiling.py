@@ -9,8 +9,8 @@ import pytest
 import uav_env  # noqa: F401  (registers the ids)
 from sb3_agdqn.experiments.__main__ import main
 from sb3_agdqn.experiments.ceiling import CeilingError, CeilingSpec, Imitation, run_ceilings, summarize
-from uav_env.course import FORWARD, LEFT, RIGHT
 from uav_env.expert import UNREACHABLE, Expert
+from uav_env.geometry import FORWARD, LEFT, RIGHT
 
 
 @pytest.mark.parametrize("kwargs", [dict(n_obstacles=10), dict(dynamic_obstacles=4)])
@@ -52,6 +52,7 @@ def _spec(encoder, **kw):
 def test_imitation_learns_the_empty_course():
     """On an empty course the solver always says forward: a learner that cannot learn that fails here."""
     spec = _spec("cnn", env_overrides=dict(image_size=36, n_obstacles=0), layouts_per_iteration=4, grad_steps=30,
+                 learning_rate=1e-3,
                  eval_episodes=3)
     result = Imitation(spec).run()
     assert result["final_success_rate"] == 1.0

@@ -18,7 +18,12 @@ from sb3_agdqn.experiments.__main__ import main
 from sb3_agdqn.experiments.failures import study_failures
 from sb3_agdqn.experiments.report import ReportError, load_runs, study_env
 from sb3_agdqn.experiments.runs import RunSpecMismatch, atomic_write, read_curve
-from sb3_agdqn.experiments.stats import bootstrap_band, bootstrap_ranks, probability_of_improvement
+from sb3_agdqn.experiments.stats import (
+    bootstrap_band,
+    bootstrap_ranks,
+    mcnemar_exact_p,
+    probability_of_improvement,
+)
 from sb3_agdqn.experiments.studies import REPO_CONFIG_DIR, StudyError, parse_set
 
 TINY = {"*": dict(learning_starts=150, buffer_size=400, batch_size=4, target_update_interval=100)}
@@ -157,7 +162,8 @@ def test_report_refuses_runs_on_different_envs(tmp_path):
 
 
 def test_bad_arguments_give_clear_errors(capsys, tmp_path):
-    with pytest.raises(StudyError, match="unknown study 'nope'; choose one of comparison, glimpses, extensions"):
+    studies = "comparison, glimpses, recipe, crosscheck, extensions"
+    with pytest.raises(StudyError, match=f"unknown study 'nope'; choose one of {studies}"):
         build_specs("nope")
     with pytest.raises(StudyError, match=r"unknown algorithm\(s\) \['ppo'\] .*choose from agdqn, darqn"):
         build_specs("comparison", algos=["ppo"])
@@ -350,3 +356,8 @@ def test_crosscheck_and_recipe_studies():
         "nstep3": ["n_steps"], "rr4": ["train_freq"], "polyak": ["target_update_interval", "tau"],
         "batch32": ["batch_size"],
     }
+def test_mcnemar_exact_p_hand_values():
+    assert mcnemar_exact_p(0, 0) == 1.0
+    assert mcnemar_exact_p(18, 2) == pytest.approx(2 * (1 + 20 + 190) / 2**20)
+    assert mcnemar_exact_p(2, 18) == mcnemar_exact_p(18, 2)
+    assert mcnemar_exact_p(3, 3) == 1.0

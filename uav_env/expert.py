@@ -13,7 +13,9 @@ import math
 
 import numpy as np
 
-from uav_env.course import FORWARD, LEFT, RIGHT, Course, Flight, Layout, _move_tables
+from uav_env.flight import Flight
+from uav_env.geometry import FORWARD, LEFT, RIGHT, Course, Layout
+from uav_env.solver import _move_tables
 
 UNREACHABLE = np.iinfo(np.int32).max // 2
 

@@ -3,7 +3,7 @@ How the trained agents of a study fail: every evaluation episode's end, by kind.
 
 For each finished run with its ``model.zip``, the greedy policy flies the study's fixed unseen-layout episodes
 (the first ``n_episodes`` of them, the same for every run) and each episode is classified by
-:func:`sb3_agdqn.common.callbacks.episode_outcome`: success, forward into an obstacle (one that was in the
+:func:`sb3_agdqn.common.uav.episode_outcome`: success, forward into an obstacle (one that was in the
 camera's view), sideways into an obstacle (possibly out of view: a memory failure), into a side wall, or out
 of time. The always-forward policy on the same episodes is the reference row.
 
@@ -15,9 +15,10 @@ they spin against training runs on the same cores (over an hour instead of 92 s 
 """
 
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
+import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
@@ -27,7 +28,6 @@ from sb3_agdqn.common.callbacks import EPISODE_OUTCOMES, AlwaysForwardPolicy, ev
 from sb3_agdqn.experiments.envs import make_eval_env
 from sb3_agdqn.experiments.report import ReportError, load_runs, study_env
 from sb3_agdqn.experiments.runs import algorithm_class, atomic_write_text, write_json
-from sb3_agdqn.nets.glimpse_network import GlimpseNetworkEncoder
 
 OUTCOME_LABELS = {
     "success": "success",
@@ -66,31 +66,38 @@ def glimpse_usage(model: AGDQN, env: VecEnv, n_episodes: int) -> dict[str, float
         glimpse's position across episodes at the same step, mean over steps, glimpses and axes, in pixels:
         ~0 means the placement ignores the images) and ``moved_px`` (mean distance a glimpse moves per step)
     """
-    encoder = model.policy.q_net.encoder
-    if not isinstance(encoder, GlimpseNetworkEncoder):
+    policy = model.policy
+    if "locations" not in policy.state_names:
         return None
-    height, width = encoder.image_hw
-    half = np.array([encoder.glimpse_size / width, encoder.glimpse_size / height])  # in [-1, 1] units
+    height, width = policy.observation_space.shape[-2:]  # type: ignore[index]  # channel-first images
+    blank = th.zeros((1, *policy.observation_space.shape), dtype=th.uint8)  # type: ignore[misc]
+    seen = policy.q_net.diagnostics(blank, policy.initial_state(1))  # the initial layout and the glimpse size
+    assert seen.glimpse_size is not None and seen.locations is not None
+    initial = seen.locations[0].cpu().numpy()
+    half = np.array([seen.glimpse_size / width, seen.glimpse_size / height])  # in [-1, 1] units
     pixels = np.array([width, height]) / 2  # [-1, 1] units -> pixels
     per_step: dict[int, list[np.ndarray]] = {}
-    centre, padding, moved = [], [], []
-    observation = cast(np.ndarray, env.reset())
-    for _ in range(n_episodes):
-        state, start, t, done = None, np.ones(1, dtype=bool), 0, False
-        locations = encoder.init_locations.numpy()
-        while not done:
-            centre.append(bool(np.any(np.all(np.abs(locations) <= half, axis=1))))
-            inside = np.clip(np.minimum(locations + half, 1) - np.maximum(locations - half, -1), 0, None) / (2 * half)
-            padding.append(float(1 - inside.prod(axis=1).mean()))
-            per_step.setdefault(t, []).append(locations)
-            action, state = model.predict(observation, state=state, episode_start=start, deterministic=True)
-            stepped, _, dones, _ = env.step(action)
-            observation = cast(np.ndarray, stepped)
-            assert state is not None
-            new, done = np.asarray(state[-1])[0], bool(dones[0])  # the glimpse centres of the next step
-            if not done:
-                moved.append(float(np.linalg.norm((new - locations) * pixels, axis=1).mean()))
-            locations, start, t = new, np.zeros(1, dtype=bool), t + 1
+    centre: list[bool] = []
+    padding: list[float] = []
+    moved: list[float] = []
+    t = 0
+
+    def look(step: dict[str, Any]) -> None:
+        nonlocal t
+        if step["episode_starts"][0]:
+            t = 0
+        # The glimpse centres this step cut (the initial layout at an episode start) and the next step's.
+        used = initial if step["episode_starts"][0] else policy.state_entry(step["previous_state"], "locations")[0]
+        centre.append(bool(np.any(np.all(np.abs(used) <= half, axis=1))))
+        inside = np.clip(np.minimum(used + half, 1) - np.maximum(used - half, -1), 0, None) / (2 * half)
+        padding.append(float(1 - inside.prod(axis=1).mean()))
+        per_step.setdefault(t, []).append(used)
+        if not step["dones"][0]:
+            new = policy.state_entry(step["state"], "locations")[0]
+            moved.append(float(np.linalg.norm((new - used) * pixels, axis=1).mean()))
+        t += 1
+
+    evaluate_episodes(model, env, n_episodes, deterministic=True, step_callback=look)
     spreads = [np.stack(locs).std(axis=0) * pixels for locs in per_step.values() if len(locs) > 1]
     nan = float("nan")
     return dict(centre_seen=float(np.mean(centre)), padding=float(np.mean(padding)),

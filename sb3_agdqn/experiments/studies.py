@@ -20,6 +20,9 @@ only the RecurrentPPO peer, which has no YAML, uses :data:`FALLBACK_CONFIGS` (``
 - ``crosscheck``: the training loop against SB3's. The feed-forward ``CnnPolicy`` path of :class:`sb3_agdqn.AGDQN`
   with ``double_q=False`` and SB3's ``DQN("CnnPolicy")``, with identical hyperparameters (Double DQN's, with SB3's
   linear exploration schedule) on the same env, one frame per observation: the two must learn alike.
+
+Over 400 lines on purpose: the study definitions, their config resolution and the spec listing are one table
+read together; splitting them would scatter one study over files.
 """
 
 import copy

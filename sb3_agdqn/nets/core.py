@@ -1,0 +1,282 @@
+"""
+The recurrent core shared by every policy (paper Fig. 3, "Recurrent Network"): the encoder interface, LSTM1
+and the unrolling over sequences.
+
+Every Q network is ``encoder -> LSTM1 (the core) -> Q head``. The policies differ only in their
+:class:`RecurrentEncoder`; :class:`RecurrentQNetwork` holds the encoder, LSTM1 and the
+:class:`~sb3_agdqn.nets.q_head.QHead`, and runs them over a sequence. It knows no training loop and
+nothing of SB3's policies (those are in :mod:`sb3_agdqn.common.policies`).
+"""
+
+from collections.abc import Sequence
+from typing import Any, NamedTuple, cast
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import preprocess_obs
+from torch import nn
+
+from sb3_agdqn.nets.q_head import QHead
+
+# A recurrent state is a NamedTuple of tensors whose first dimension is the batch, one class per encoder
+# (:class:`LSTMState` for DRQN/DARQN, ``GlimpseState`` for AG-DQN), whose first two fields are always the
+# core's ``h`` and ``c``; ``()`` for feed-forward networks. Code that needs the names reads them
+# (``state.locations``); only the numpy boundary of ``predict`` and the replay buffer see the plain tuple.
+RecurrentState = tuple[th.Tensor, ...]
+
+
+class LSTMState(NamedTuple):
+    """The state of DRQN and DARQN: the core LSTM's (LSTM1's) hidden and cell state, each ``(B, H)``."""
+
+    h: th.Tensor
+    c: th.Tensor
+
+
+class EncoderDiagnostics(NamedTuple):
+    """
+    What an encoder looked at in one step, for the visualiser and the analysis (detached tensors).
+
+    :param locations: ``(B, K, 2)`` glimpse centres in ``[-1, 1]^2`` the step cut (AG-DQN)
+    :param attention_weights: ``(B, K)`` over glimpses (AG-DQN) or ``(B, L)`` over feature-map cells (DARQN)
+    :param gates: ``(context_gate, location_gate)``, each ``(B, hidden)`` in ``(0, 1)`` (AG-DQN with gating)
+    :param grid_hw: the ``(h, w)`` feature map the ``L`` weights are laid out on (DARQN)
+    :param glimpse_size: the glimpse side in pixels (AG-DQN)
+    """
+
+    locations: th.Tensor | None = None
+    attention_weights: th.Tensor | None = None
+    gates: tuple[th.Tensor, th.Tensor] | None = None
+    grid_hw: tuple[int, int] | None = None
+    glimpse_size: int | None = None
+
+
+def state_field(state: RecurrentState, name: str) -> th.Tensor:
+    """The entry ``name`` of a named recurrent state (a ``KeyError`` names the fields it has)."""
+    fields: tuple[str, ...] = getattr(state, "_fields", ())
+    if name not in fields:
+        raise KeyError(f"the recurrent state has no entry {name!r}; its entries are {fields}")
+    return cast(th.Tensor, getattr(state, name))
+
+
+def replace_state(state: RecurrentState, **entries: th.Tensor) -> RecurrentState:
+    """A copy of a named recurrent state with some entries replaced."""
+    return cast(RecurrentState, state._replace(**entries))  # type: ignore[attr-defined]
+
+
+def check_attention_inputs(
+    tokens: th.Tensor, h_prev: th.Tensor, feature_dim: int, hidden_dim: int, name: str, axis: str
+) -> None:
+    """Raise unless ``tokens`` is ``(B, axis, feature_dim)`` and ``h_prev`` ``(B, hidden_dim)`` (both attentions)."""
+    b, _, d = tokens.shape
+    if d != feature_dim or h_prev.shape != (b, hidden_dim):
+        raise ValueError(
+            f"expected {name} (B, {axis}, {feature_dim}) and h_prev (B, {hidden_dim}), "
+            f"got {tuple(tokens.shape)} and {tuple(h_prev.shape)}"
+        )
+
+
+class RecurrentEncoder(nn.Module):
+    """
+    Turns an observation (and the previous recurrent state) into the input of the recurrent core.
+
+    The work is split in two so that time-independent parts run batched over all ``B * T`` frames:
+    :meth:`encode_frames` sees frames only; :meth:`attend_and_report` runs once per time step and may read
+    the previous state (the core's ``state.h``, and the encoder's own entries such as AG-DQN's glimpse
+    locations and second LSTM). Encoders with ``uses_hidden = False`` and no entries of their own let the
+    core run over the whole sequence in one call.
+
+    The state is a NamedTuple of class :attr:`state_type`: the core's ``h, c`` and then the encoder's own
+    entries (:meth:`extra_state_shapes`), which :meth:`advance` updates after the core's step.
+
+    :param features_dim: size of the vector :meth:`attend` returns
+    """
+
+    uses_hidden: bool = False
+    state_type: type[tuple] = LSTMState
+
+    def __init__(self, features_dim: int) -> None:
+        super().__init__()
+        self.features_dim = features_dim
+
+    def extra_state_shapes(self) -> tuple[tuple[int, ...], ...]:
+        """Shapes (without batch) of the state entries this encoder adds after the core's ``(h, c)``."""
+        return ()
+
+    def initial_extra_state(self, batch_size: int, device: th.device) -> tuple[th.Tensor, ...]:
+        """The encoder's own state entries at an episode start."""
+        return ()
+
+    def encode_frames(self, frames: th.Tensor) -> th.Tensor:
+        """Time-independent encoding of preprocessed frames ``(N, *obs_shape)``."""
+        return frames
+
+    def attend_and_report(
+        self, encoded: th.Tensor, state: RecurrentState | None
+    ) -> tuple[th.Tensor, EncoderDiagnostics]:
+        """
+        One step: encoded frames ``(B, ...)`` and the state before the step (``None`` when the encoder
+        needs none: feed-forward networks, or encoders with ``uses_hidden = False`` and no entries of their
+        own, which then see all frames at once) -> core input ``(B, features_dim)`` and what it looked at.
+        """
+        raise NotImplementedError
+
+    def attend(self, encoded: th.Tensor, state: RecurrentState | None) -> th.Tensor:
+        """The core input of :meth:`attend_and_report` alone."""
+        return self.attend_and_report(encoded, state)[0]
+
+    def advance(self, state: RecurrentState) -> RecurrentState:
+        """The state after the core wrote this step's ``h, c`` into it: the encoder updates its own entries."""
+        return state
+
+    def describe(self) -> str | None:
+        """A short human-readable name of what the encoder looks at (``None``: nothing beyond the frame)."""
+        return None
+
+
+class RecurrentQNetwork(nn.Module):
+    """
+    Encoder, LSTM core and Q head: maps a sequence of observations and a start state to head outputs.
+
+    :param observation_space: observation space (channel-first for images, as SB3 transposes them)
+    :param encoder: the policy's encoder
+    :param n_actions: number of discrete actions
+    :param lstm_hidden_size: size of the LSTM core; 0 builds a feed-forward network (no core, empty state)
+    :param head_kwargs: keyword arguments of :class:`QHead` (net_arch, dueling, noisy, n_atoms, ...)
+    :param normalize_images: divide uint8 images by 255
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        encoder: RecurrentEncoder,
+        n_actions: int,
+        lstm_hidden_size: int,
+        head_kwargs: dict[str, Any],
+        normalize_images: bool = True,
+    ) -> None:
+        super().__init__()
+        if lstm_hidden_size < 0:
+            raise ValueError(f"`lstm_hidden_size` must be >= 0 (0 = feed-forward), got {lstm_hidden_size}")
+        self.observation_space = observation_space
+        self.normalize_images = normalize_images
+        self.encoder = encoder
+        self.lstm_hidden_size = lstm_hidden_size
+        self.lstm = nn.LSTM(encoder.features_dim, lstm_hidden_size, batch_first=True) if lstm_hidden_size else None
+        head_input = lstm_hidden_size if lstm_hidden_size else encoder.features_dim
+        self.q_head = QHead(head_input, n_actions, **head_kwargs)
+
+    @property
+    def is_recurrent(self) -> bool:
+        return self.lstm is not None
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """Names of the recurrent state entries, in the order of :attr:`state_shapes` (``()`` feed-forward)."""
+        if self.lstm is None:
+            return ()
+        return cast(tuple[str, ...], self.encoder.state_type._fields)  # type: ignore[attr-defined]
+
+    def make_state(self, entries: Sequence[th.Tensor]) -> RecurrentState:
+        """
+        The named state from its entries in :attr:`state_names` order (a replay-buffer sample, a plain tuple);
+        a state that is named already is returned as it is.
+        """
+        if self.lstm is None:
+            return ()
+        if isinstance(entries, self.encoder.state_type):
+            return entries
+        return cast(RecurrentState, self.encoder.state_type(*entries))
+
+    @property
+    def state_shapes(self) -> tuple[tuple[int, ...], ...]:
+        """Shapes (without batch) of the recurrent state entries: ``(h, c, *encoder extras)``."""
+        if self.lstm is None:
+            return ()
+        hidden = (self.lstm_hidden_size,)
+        return (hidden, hidden, *self.encoder.extra_state_shapes())
+
+    def initial_state(self, batch_size: int, device: th.device | None = None) -> RecurrentState:
+        """The state at an episode start: zeros for the core plus the encoder's own initial extras."""
+        if self.lstm is None:
+            return ()
+        device = device if device is not None else next(self.parameters()).device
+        zeros = th.zeros(batch_size, self.lstm_hidden_size, device=device)
+        return self.make_state((zeros, zeros.clone(), *self.encoder.initial_extra_state(batch_size, device)))
+
+    def reset_state(self, state: RecurrentState, episode_start: th.Tensor) -> RecurrentState:
+        """Replace the state of the rows where ``episode_start`` is set by the initial state."""
+        if not state:
+            return state
+        initial = self.initial_state(episode_start.shape[0], episode_start.device)
+        reset = episode_start.bool()
+        return self.make_state(
+            [th.where(reset.view(-1, *([1] * (s.dim() - 1))), init, s) for s, init in zip(state, initial)]
+        )
+
+    def _preprocess(self, obs: th.Tensor) -> th.Tensor:
+        if obs.dtype == th.uint8 and self.normalize_images:
+            return obs.float().div_(255.0)  # in place: SB3's out-of-place division costs a copy of every frame
+        processed = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
+        return cast(th.Tensor, processed).float()  # Box spaces: never a dict
+
+    def unroll(self, observations: th.Tensor, state: RecurrentState) -> tuple[th.Tensor, RecurrentState]:
+        """
+        Run the network over a sequence (no resets inside it).
+
+        :param observations: ``(B, T, *obs_shape)`` raw observations
+        :param state: the state before the first step (empty tuple for feed-forward networks)
+        :return: the head outputs ``(B, T, n_actions)`` (or ``(B, T, n_actions, n_atoms)`` log-probabilities
+            for C51) and the state after the last step
+        """
+        batch, steps = observations.shape[:2]
+        encoded = self.encoder.encode_frames(self._preprocess(observations.flatten(0, 1)))
+        if self.lstm is None:
+            features = self.encoder.attend(encoded, None)
+            return self.q_head(features).unflatten(0, (batch, steps)), ()
+        encoded = encoded.unflatten(0, (batch, steps))
+        state = self.make_state(state)
+        h, c = state_field(state, "h"), state_field(state, "c")
+        if not self.encoder.uses_hidden and len(state) == 2:
+            # Nothing depends on the previous step: encode every frame at once, one LSTM call.
+            features = self.encoder.attend(encoded.flatten(0, 1), None).unflatten(0, (batch, steps))
+            core_out, (h_n, c_n) = self.lstm(features, (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous()))
+            new_state = replace_state(state, h=h_n[0], c=c_n[0])
+        else:
+            # Step by step with the LSTM's own weights: torch.lstm_cell is ~5x cheaper per step than nn.LSTM's
+            # oneDNN call on CPU, and gives the same result.
+            lstm = self.lstm
+            weights = cast(
+                tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor],
+                (lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0),
+            )
+            outputs = []
+            new_state = state
+            for t in range(steps):
+                features = self.encoder.attend(encoded[:, t], new_state)
+                h, c = th.lstm_cell(features, (h, c), *weights)
+                new_state = self.encoder.advance(replace_state(new_state, h=h, c=c))
+                outputs.append(h)
+            core_out = th.stack(outputs, dim=1)
+        return self.q_head(core_out.flatten(0, 1)).unflatten(0, (batch, steps)), new_state
+
+    def diagnostics(self, observation: th.Tensor, state: RecurrentState) -> EncoderDiagnostics:
+        """
+        What the encoder looks at when it steps from ``state`` on ``observation`` (no gradient, detached).
+
+        :param observation: ``(B, *obs_shape)`` raw observations of one step
+        :param state: the state the step starts from (after episode-start resets), ``()`` for feed-forward
+        """
+        with th.no_grad():
+            encoded = self.encoder.encode_frames(self._preprocess(observation))
+            return self.encoder.attend_and_report(encoded, self.make_state(state) if state else None)[1]
+
+    def q_values(self, head_output: th.Tensor) -> th.Tensor:
+        """Q-values from head outputs (the expectation over the support for C51)."""
+        if self.q_head.n_atoms == 1:
+            return head_output
+        return (head_output.exp() * self.q_head.support).sum(-1)
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        """Q-values of single observations ``(B, *obs_shape)`` from the initial state (SB3's QNetwork API)."""
+        out, _ = self.unroll(obs.unsqueeze(1), self.initial_state(obs.shape[0], obs.device))
+        return self.q_values(out[:, 0])
