@@ -24,6 +24,7 @@ from stable_baselines3.common.vec_env import VecTransposeImage
 
 from sb3_agdqn.agdqn.agdqn import AGDQN
 from sb3_agdqn.common.policies import RecurrentQPolicy
+from sb3_agdqn.common.uav import EPISODE_OUTCOMES, episode_outcome
 from sb3_agdqn.experiments.envs import import_env_packages
 from sb3_agdqn.experiments.runs import write_json
 from sb3_agdqn.experiments.stats import stratified_bootstrap_ci
@@ -98,6 +99,7 @@ class Episode:
     frames: np.ndarray
     optimal: np.ndarray
     success: bool
+    outcome: str = "unknown"
 
 
 class Imitation:
@@ -127,7 +129,7 @@ class Imitation:
         expert = self._expert_class(env.course, env.layout)
         flight = env._flight
         state = self.q_net.initial_state(1)
-        frames, masks, success = [], [], False
+        frames, masks, success, outcome = [], [], False, "time_out"
         self.q_net.train(False)
         for _ in range(env.course.max_steps):
             frame = np.ascontiguousarray(obs.transpose(2, 0, 1))
@@ -140,9 +142,9 @@ class Imitation:
             action = expert.action(flight.position, flight.t) if self.rng.random() < beta else learner
             obs, _, terminated, _, info = env.step(action)
             if terminated:
-                success = bool(info["is_success"])
+                success, outcome = bool(info["is_success"]), episode_outcome(info, action)
                 break
-        return Episode(np.stack(frames), np.stack(masks), success)
+        return Episode(np.stack(frames), np.stack(masks), success, outcome)
 
     def train(self, grad_steps: int) -> float:
         """Gradient steps on random batches of whole episodes; returns the mean loss of the last 50."""
@@ -171,9 +173,11 @@ class Imitation:
         return float(np.mean(losses[-50:]))
 
     def evaluate(self, n_episodes: int) -> dict[str, float]:
-        """Greedy success rate and agreement with the solver on eval layouts ``0..n-1``."""
+        """Greedy success rate on eval layouts ``0..n-1``, and the share of each way an episode ended."""
         episodes = [self.fly(self.eval_env, k, k, beta=0.0) for k in range(n_episodes)]
-        return {"success_rate": float(np.mean([e.success for e in episodes]))}
+        ends = [e.outcome for e in episodes]
+        return {"success_rate": float(np.mean([e.success for e in episodes])),
+                **{f"end_{name}": ends.count(name) / len(ends) for name in EPISODE_OUTCOMES if name != "success"}}
 
     def run(self, out_dir: Path | None = None, verbose: int = 1) -> dict[str, Any]:
         """All DAgger iterations; writes ``result.json`` under ``out_dir`` (if given) and returns it."""
