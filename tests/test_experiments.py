@@ -361,3 +361,20 @@ def test_mcnemar_exact_p_hand_values():
     assert mcnemar_exact_p(18, 2) == pytest.approx(2 * (1 + 20 + 190) / 2**20)
     assert mcnemar_exact_p(2, 18) == mcnemar_exact_p(18, 2)
     assert mcnemar_exact_p(3, 3) == 1.0
+
+
+def test_curve_agreement_says_where_two_curves_part():
+    """Overlapping intervals where the seeds agree, no overlap where one algorithm is clearly better."""
+    from sb3_agdqn.experiments.report import Run, curve_agreement
+
+    def run(name, seed, values):
+        rows = [{"eval_step": 1000.0 * i, "success_rate": v} for i, v in enumerate(values)]
+        return Run(spec={"name": name, "seed": seed}, rows=rows, final={}, path=Path("."))
+
+    groups = {"ours": [run("ours", s, [0.0, 0.4 + 0.01 * s, 0.5]) for s in range(3)],
+              "sb3": [run("sb3", s, [0.0, 0.41 + 0.01 * s, 0.9]) for s in range(3)]}
+    rows = curve_agreement(groups)
+    assert [r["overlap"] for r in rows] == [True, True, False]
+    assert rows[2]["sb3"]["mean"] == pytest.approx(0.9)
+    with pytest.raises(ReportError, match="exactly two"):
+        curve_agreement({"a": groups["ours"]})

@@ -315,6 +315,44 @@ def markdown(summary: dict[str, Any], anchors: dict[str, Any], gamma: float, met
     return "\n".join(lines)
 
 
+def curve_agreement(groups: dict[str, list[Run]], metric: str = "success_rate") -> list[dict[str, Any]]:
+    """
+    Whether two algorithms' learning curves agree at every evaluation point: the 95% bootstrap intervals over
+    seeds of ``metric`` overlap (the cross-check of the training loop against SB3's).
+
+    :param groups: exactly two algorithms' runs (:func:`load_runs`)
+    :return: one row per evaluation step: ``step``, per algorithm ``mean`` and ``ci``, and ``overlap``
+    """
+    if len(groups) != 2:
+        raise ReportError(f"curve agreement compares exactly two algorithms, got {sorted(groups)}")
+    bands = {}
+    for name, runs in groups.items():
+        steps, values = curve_matrix(runs, metric)
+        mean, low, high = bootstrap_band(values)
+        bands[name] = {float(s): (float(m), float(lo), float(hi)) for s, m, lo, hi in zip(steps, mean, low, high)}
+    a, b = bands.values()
+    rows = []
+    for step in sorted(set(a) & set(b)):
+        (_, la, ha), (_, lb, hb) = a[step], b[step]
+        rows.append({"step": step, **{name: {"mean": band[step][0], "ci": list(band[step][1:])}
+                                      for name, band in bands.items()},
+                     "overlap": bool(la <= hb and lb <= ha)})
+    return rows
+
+
+def agreement_markdown(rows: list[dict[str, Any]], names: list[str], metric: str = "success_rate") -> str:
+    """The agreement rows as a table, with the verdict."""
+    lines = [f"## Agreement of the two curves ({metric}, 95% bootstrap CI over seeds)", "",
+             f"| step | {' | '.join(names)} | intervals overlap |", "| --- |" + " --- |" * (len(names) + 1)]
+    for row in rows:
+        cells = [f"{row[n]['mean']:.2f} [{row[n]['ci'][0]:.2f}, {row[n]['ci'][1]:.2f}]" for n in names]
+        lines.append(f"| {row['step']:.0f} | {' | '.join(cells)} | {'yes' if row['overlap'] else '**no**'} |")
+    verdict = all(row["overlap"] for row in rows)
+    lines += ["", f"Overlap at every evaluation point: **{'yes' if verdict else 'no'}** "
+              f"({sum(r['overlap'] for r in rows)} of {len(rows)}).", ""]
+    return "\n".join(lines)
+
+
 def make_report(
     out_dir: Path,
     runs_root: Path | None = None,
@@ -346,8 +384,12 @@ def make_report(
     first = next(iter(groups.values()))[0].spec
     meta = {k: first[k] for k in ("study", "env_id", "env_kwargs", "eval_freq", "eval_episodes", "eval_seed")}
     ranked = ranking(summary)
-    atomic_write_text(out_dir / "results.md", markdown(summary, anchors, gamma, meta, figures, thresholds, ranked))
+    text = markdown(summary, anchors, gamma, meta, figures, thresholds, ranked)
+    agreement = curve_agreement(groups) if meta["study"] == "crosscheck" and len(groups) == 2 else None
+    if agreement is not None:
+        text += "\n" + agreement_markdown(agreement, list(groups))
+    atomic_write_text(out_dir / "results.md", text)
     data = dict(meta=meta, anchors=anchors, anchors_gamma=gamma, algorithms=summary, figures=figures,
-                ranking=ranked)
+                ranking=ranked, agreement=agreement)
     write_json(out_dir / "summary.json", data)
     return data
