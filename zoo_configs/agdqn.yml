@@ -41,9 +41,9 @@ UAVObstacleAvoidanceSmall-v0: &uav_small
   # coverage but cost about 4x the attention tokens. LSTM 128 instead of 256: CPU budget.
   policy_kwargs: "dict(n_glimpses=4, glimpse_size=16, lstm_hidden_size=128, optimizer_kwargs=dict(amsgrad=True))"
   n_timesteps: 20000             # CPU budget: AG-DQN ~15 min on a 2-core CPU (probes: success still rising at 16-20k)
-  env_kwargs:                    # CPU-sized difficulty, the same for all four keys: at the env's default of 14
-    n_obstacles: 10              # obstacles every agent stayed at 10-30% success within 20k steps (see
-                                 # docs/results/preliminary); at 10 they reach ~50% (always-forward: 14%)
+  env_kwargs:                    # The CPU-sized task, the same for all four keys (docs/results/ceiling): 6 obstacles
+    n_obstacles: 6               # (always-forward 25%) and a 120-degree camera. At 10 obstacles and 90 degrees even
+    fov: 120                     # imitation of the layout solver stopped at 62-69% (what the camera lets a policy know)
   buffer_size: 32768             # Table 1
   batch_size: 16                 # CPU budget (Table 1: 32)
   gamma: 0.999                   # Table 1
