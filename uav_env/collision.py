@@ -77,7 +77,7 @@ def _interval_hit(
     gap = np.where(forward, lo - s0, s0 - hi)
     not_behind = np.where(forward, hi > s0, lo < s0)
     hit = near & not_behind & (gap < length)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # over: subnormal move lengths
         frac = np.maximum(gap, 0.0) / length
     return np.where(hit, frac, np.inf)
 

@@ -218,8 +218,8 @@ def advance_obstacles(
     :param y: current lateral centres ``(M,)``.
     :param v: lateral velocities (m/step) ``(M,)``; ``|v| <= bound`` so at most one bounce per step.
     :param bound: largest allowed ``|y|`` per obstacle.
-    :return: ``(y_new, v_new, sweep_end)``: the swept region of the step is ``[y, sweep_end]`` (on a bounce
-        it ends at the wall, which also covers the way back).
+    :return: ``(y_new, v_new, sweep_end)``: ``sweep_end`` is the turning point (the wall on a bounce, else
+        ``y_new``); the step's path is ``y -> sweep_end -> y_new`` (see :func:`swept_span`).
     """
     y1 = y + v
     over, under = y1 > bound, y1 < -bound
@@ -229,11 +229,33 @@ def advance_obstacles(
     return y_new, v_new, sweep_end
 
 
+def swept_span(
+    boxes: np.ndarray, y: np.ndarray, y_new: np.ndarray, sweep_end: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """One straight lateral sweep covering an obstacle's whole path in a step, there and back.
+
+    The path is ``y -> sweep_end`` then, on a bounce, ``sweep_end -> y_new`` (back from the wall). Both legs
+    share the wall end, so their union is the single sweep from whichever of ``y`` and ``y_new`` lies
+    farther from the wall, to the wall; without a bounce (``y_new == sweep_end``) it is ``y -> y_new``.
+
+    :param boxes: obstacle boxes at ``y`` ``(..., M, 5)``.
+    :param y: lateral centres before the step ``(..., M)``.
+    :param y_new: lateral centres after the step ``(..., M)``.
+    :param sweep_end: turning point of the step ``(..., M)`` (from :func:`advance_obstacles`).
+    :return: ``(start_boxes, d)``: the boxes at the start of the sweep and its signed length.
+    """
+    far = np.where(np.abs(sweep_end - y_new) > np.abs(sweep_end - y), y_new, y)
+    start = np.array(boxes, dtype=np.float64, copy=True)
+    start[..., 1] += far - y
+    start[..., 3] += far - y
+    return start, sweep_end - far
+
+
 def obstacle_hits_drone(
     boxes: np.ndarray, moving: np.ndarray, y: np.ndarray, sweep_end: np.ndarray, radius: float,
-    px: np.ndarray | float, py: np.ndarray | float,
+    px: np.ndarray | float, py: np.ndarray | float, y_new: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Whether obstacles moving laterally from ``y`` to ``sweep_end`` touch a drone resting at (px, py).
+    """Whether obstacles moving laterally from ``y`` via ``sweep_end`` to ``y_new`` touch a drone at (px, py).
 
     Relative motion: the obstacle sweeping by ``d`` is the drone sweeping by ``-d`` past the obstacle at
     its start position, so the same swept test applies.
@@ -241,13 +263,14 @@ def obstacle_hits_drone(
     :param boxes: obstacle boxes at the start of the motion ``(M, 5)``.
     :param moving: mask of obstacles that move this step ``(M,)``.
     :param y: lateral centres before the move ``(M,)``.
-    :param sweep_end: end of the swept region ``(M,)``.
+    :param sweep_end: turning point of the motion ``(M,)`` (the wall on a bounce).
     :param radius: drone radius.
     :param px: drone x, scalar or ``(N, 1)`` for a batch of drone positions.
     :param py: drone y, like ``px``.
+    :param y_new: lateral centres after the move ``(M,)``; ``None``: no bounce (``sweep_end``).
     :return: bool array, ``()`` for a scalar position or ``(N,)`` for a batch: hit by any moving obstacle.
     """
-    d = sweep_end - y
+    boxes, d = swept_span(boxes, y, sweep_end if y_new is None else y_new, sweep_end)
     m = moving & (d != 0)
     if not m.any():
         return np.zeros(np.shape(px)[:-1], dtype=bool)
@@ -332,7 +355,7 @@ class Flight:
             hit_by_obstacle = bool(
                 obstacle_hits_drone(
                     obs_boxes, moving, self.centers[:, 1], end, self.course.drone_radius,
-                    self.position[0], self.position[1],
+                    self.position[0], self.position[1], y_new=y_new,
                 )
             )
             # On a hit the obstacle is still placed at its end position; only the final frame shows it.
@@ -398,13 +421,14 @@ def _move_tables(course: Course, layout: Layout, horizon: int) -> tuple[np.ndarr
     dynamic = layout.dynamic.any()
     steps = horizon if dynamic else 1
     # Obstacle states for every step, with exactly the update rule of Flight.
-    ys, ends = [], []
+    ys, ends, news = [], [], []
     y, v = layout.centers[:, 1].copy(), layout.velocities.copy()
     bounds = lateral_bounds(course, layout.sizes)
     for _ in range(steps):
         y_new, v, end = advance_obstacles(y, v, bounds)
         ys.append(y)
         ends.append(end)
+        news.append(y_new)
         y = np.where(layout.dynamic, y_new, y)
     centers = np.repeat(layout.centers[None], steps, axis=0)
     centers[:, :, 1] = np.array(ys)
@@ -417,8 +441,10 @@ def _move_tables(course: Course, layout: Layout, horizon: int) -> tuple[np.ndarr
     safe = np.ones((steps, *shape), dtype=bool)
     if dynamic:
         m = layout.dynamic
-        d = (np.array(ends) - np.array(ys))[:, m]  # (T, Md) lateral sweep of each mover
-        frac = sweep_fraction(obs[:, None, m], course.drone_radius, px, py, 1, -d[:, None, :])
+        # The whole path of each mover, there and back on a bounce, exactly as in Flight.
+        start, d_all = swept_span(obs, np.array(ys), np.array(news), np.array(ends))
+        d = d_all[:, m]  # (T, Md) lateral sweep of each mover
+        frac = sweep_fraction(start[:, None, m], course.drone_radius, px, py, 1, -d[:, None, :])
         # Zero-length sweeps (d == 0) divide by zero inside sweep_fraction and come out as no hit
         # unless already overlapping, which a resting drone never is.
         hit = np.isfinite(frac) & (d[:, None, :] != 0)
