@@ -165,6 +165,45 @@ class Layout:
         unknown = set(self.kinds) - set(KINDS)
         if unknown:
             raise ValueError(f"layout: unknown obstacle kinds {sorted(unknown)}; allowed: {sorted(KINDS)}")
+        try:
+            start = tuple(float(v) for v in self.start)
+        except (TypeError, ValueError):
+            raise ValueError(f"layout: start must be an (x, y) pair of numbers, got {self.start!r}") from None
+        if len(start) != 2 or not all(math.isfinite(v) for v in start):
+            raise ValueError(f"layout: start must be an (x, y) pair of finite numbers, got {self.start!r}")
+        for name in ("centers", "sizes", "velocities"):
+            if not np.isfinite(getattr(self, name)).all():
+                raise ValueError(f"layout: {name} must be finite (no NaN or inf), got {getattr(self, name).tolist()}")
+        if (self.sizes <= 0).any():
+            raise ValueError(f"layout: sizes must be > 0, got {self.sizes.tolist()}")
+
+    def check(self, course: Course) -> None:
+        """Refuse a layout the course cannot fly: start off the start line or off a lattice column,
+        obstacles beyond the side walls, a speed above the wall bound (more than one bounce per step),
+        or an obstacle overlapping the drone at the start. Raises ``ValueError`` naming the problem."""
+        x, y = self.start
+        if not math.isclose(x, 0.0, abs_tol=1e-9):
+            raise ValueError(f"layout: start must lie on the start line x = 0, got {self.start!r}")
+        if not np.isclose(course.columns, y).any():
+            raise ValueError(
+                f"layout: start y must be a lattice column inside the walls, one of {course.columns.tolist()}, "
+                f"got {y!r}"
+            )
+        bounds = lateral_bounds(course, self.sizes)
+        outside = np.abs(self.centers[:, 1]) > bounds + 1e-9
+        if outside.any():
+            i = int(np.argmax(outside))
+            raise ValueError(f"layout: obstacle {i} (centre {self.centers[i].tolist()}, size {self.sizes[i].tolist()}) "
+                             f"pokes through a side wall (|y| <= {bounds[i]:.3g})")
+        fast = np.abs(self.velocities) > bounds + 1e-9
+        if fast.any():
+            i = int(np.argmax(fast))
+            raise ValueError(f"layout: obstacle {i} moves {self.velocities[i]} m/step, more than its wall bound "
+                             f"{bounds[i]:.3g} (at most one bounce per step)")
+        frac = sweep_fraction(self.boxes(), course.drone_radius, x, y, 0, 1.0)
+        if (frac == 0).any():
+            i = int(np.argmax(frac == 0))
+            raise ValueError(f"layout: obstacle {i} overlaps the drone at the start {self.start!r}")
 
     @property
     def n_obstacles(self) -> int:

@@ -146,7 +146,8 @@ class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
             raise ValueError(f"unknown argument(s) {unknown}; allowed: {sorted([*DEFAULTS, 'render_mode'])}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, "
-                             f"got {render_mode!r}")
+                             f"got {render_mode!r} (there is no window: 'rgb_array' returns the camera frame; "
+                             f"top_down_map() and sb3_agdqn.visualize draw the course)")
         cfg = {**DEFAULTS, **kwargs}
         self.render_mode = render_mode
         self.image_size = parse_image_size(cfg["image_size"])
@@ -238,6 +239,7 @@ class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
             raise ValueError(f"unknown reset option(s) {unknown}; allowed: ['layout']")
         chosen = options.get("layout")
         if isinstance(chosen, Layout):
+            chosen.check(self.course)
             self.layout, self.layout_index = chosen, None
         else:
             if chosen is None:
@@ -263,8 +265,10 @@ class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
         """
         if self._flight is None:
             raise RuntimeError("call reset() before step()")
+        if self._flight.finished or self._flight.hit is not None:
+            raise RuntimeError("step() after the episode terminated (collision or finish); call reset() first")
         fast_ok = isinstance(action, (int, np.integer)) and not isinstance(action, bool) and 0 <= action < 3
-        if not (fast_ok or self.action_space.contains(action)):
+        if isinstance(action, (bool, np.bool_)) or not (fast_ok or self.action_space.contains(action)):
             raise ValueError(f"action must be 0 (left), 1 (right) or 2 (forward), got {action!r}")
         result = self._flight.step(int(action))
         if result.collision:

@@ -32,6 +32,42 @@ START_STATES = ("zero", "stored")
 EXPLORATION_DECAYS = ("linear", "exponential")
 
 
+def _is_int(value: Any) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def _check_int(name: str, value: Any, low: int) -> None:
+    if not _is_int(value) or value < low:
+        raise ValueError(f"`{name}` must be an integer >= {low}, got {value!r}")
+
+
+def _check_unit(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not 0 <= value <= 1:
+        raise ValueError(f"`{name}` must be a number in [0, 1], got {value!r}")
+
+
+def _check_train_freq(value: Any) -> None:
+    if _is_int(value) and value >= 1:
+        return
+    if isinstance(value, (tuple, list)) and len(value) == 2 and _is_int(value[0]) and value[0] >= 1 \
+            and value[1] in ("step", "episode"):
+        return
+    raise ValueError(f"`train_freq` must be an integer >= 1 or a pair (n >= 1, 'step' | 'episode'), got {value!r}")
+
+
+def check_arguments(**kwargs: Any) -> None:
+    """Refuse ill-typed or out-of-range :class:`AGDQN` arguments, naming the argument and the value."""
+    for name in ("gamma", "tau", "exploration_fraction", "exploration_initial_eps", "exploration_final_eps"):
+        _check_unit(name, kwargs[name])
+    for name, low in (("batch_size", 1), ("buffer_size", 1), ("learning_starts", 0), ("burn_in", 0),
+                      ("n_steps", 1), ("target_update_interval", 1)):
+        _check_int(name, kwargs[name], low)
+    length = kwargs["sequence_length"]
+    if length is not None and (not _is_int(length) or length < 1):
+        raise ValueError(f"`sequence_length` must be an integer >= 1 (or None: the policy's default), got {length!r}")
+    _check_train_freq(kwargs["train_freq"])
+
+
 class _AddWithStates:
     """Lets SB3's ``_store_transition`` (which calls ``add`` positionally) pass the recurrent states along."""
 
@@ -118,16 +154,15 @@ class AGDQN(DQN):
                 "`optimize_memory_usage` is not supported (must be False): the sequence replay buffer "
                 "already stores each frame once"
             )
-        if sequence_length is not None and sequence_length < 1:
-            raise ValueError(
-                f"`sequence_length` must be >= 1 (or None for the policy's default), got {sequence_length}"
-            )
-        if burn_in < 0:
-            raise ValueError(f"`burn_in` must be >= 0, got {burn_in}")
+        check_arguments(
+            gamma=gamma, tau=tau, exploration_fraction=exploration_fraction,
+            exploration_initial_eps=exploration_initial_eps, exploration_final_eps=exploration_final_eps,
+            batch_size=batch_size, buffer_size=buffer_size, learning_starts=learning_starts, burn_in=burn_in,
+            n_steps=n_steps, target_update_interval=target_update_interval, sequence_length=sequence_length,
+            train_freq=train_freq,
+        )
         if start_state not in START_STATES:
             raise ValueError(f"`start_state` must be one of {START_STATES}, got {start_state!r}")
-        if n_steps < 1:
-            raise ValueError(f"`n_steps` must be >= 1, got {n_steps}")
         if exploration_decay not in EXPLORATION_DECAYS:
             raise ValueError(f"`exploration_decay` must be one of {EXPLORATION_DECAYS}, got {exploration_decay!r}")
         if exploration_decay_rate < 0:
@@ -416,11 +451,43 @@ class AGDQN(DQN):
         :param path: the pickle file
         :param truncate_last_traj: unused (HER only), kept for SB3's signature
         """
-        buffer = load_from_pkl(path, self.verbose)
+        try:
+            buffer = load_from_pkl(path, self.verbose)
+        except FileNotFoundError:
+            raise FileNotFoundError(f"no replay buffer at {str(path)!r} (nor {str(path) + '.pkl'!r})") from None
         if not isinstance(buffer, SequenceReplayBuffer):
             raise ValueError(f"`path` must hold a SequenceReplayBuffer, got {type(buffer).__name__}")
+        stores_state = self.policy.is_recurrent and self.start_state == "stored"
+        expected = dict(
+            observation_space=self.observation_space, action_space=self.action_space, n_envs=self.n_envs,
+            sequence_length=self.sequence_length, burn_in=self.burn_in,
+            state_shapes=self.policy.state_shapes if stores_state else (),
+        )
+        for name, want in expected.items():
+            got = getattr(buffer, name, None)
+            if got != want:
+                # The current buffer is kept: nothing was replaced.
+                raise ValueError(f"replay buffer {str(path)!r} does not fit this model: its {name} is {got!r}, "
+                                 f"the model's is {want!r} (the model keeps its current buffer)")
         buffer.device = self.device
         self.replay_buffer = buffer
+
+    def save(self, path: str | pathlib.Path | io.BufferedIOBase, *args: Any, **kwargs: Any) -> None:
+        """:meth:`stable_baselines3.DQN.save`, with an error that names the path when it cannot be written."""
+        try:
+            super().save(path, *args, **kwargs)
+        except (OSError, RecursionError) as error:
+            raise OSError(f"cannot write the model to {str(path)!r}: {error}") from error
+
+    @classmethod
+    def load(cls: type[SelfAGDQN], path: str | pathlib.Path | io.BufferedIOBase, *args: Any,
+             **kwargs: Any) -> SelfAGDQN:
+        """:meth:`stable_baselines3.DQN.load`, with an error that names the path given when there is no file."""
+        if isinstance(path, (str, pathlib.Path)):
+            p = pathlib.Path(path)
+            if not p.exists() and not p.with_name(p.name + ".zip").exists():
+                raise FileNotFoundError(f"no saved model at {str(path)!r} (nor {str(path) + '.zip'!r})")
+        return super().load(path, *args, **kwargs)
 
     def _setup_learn(
         self,

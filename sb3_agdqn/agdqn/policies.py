@@ -16,6 +16,7 @@ MlpPolicy         flatten                                            none (Doubl
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, NatureCNN
 from stable_baselines3.common.type_aliases import Schedule
@@ -23,6 +24,8 @@ from stable_baselines3.common.type_aliases import Schedule
 from sb3_agdqn.common.policies import RecurrentEncoder, RecurrentQPolicy
 from sb3_agdqn.nets.encoders import DARQNEncoder, FrameEncoder
 from sb3_agdqn.nets.glimpse_network import GlimpseNetworkEncoder
+
+NATURE_CNN_MIN_SIDE = 36  # NatureCNN's 8/4, 4/2, 3/1 convolutions need at least 36x36 pixels
 
 
 class DRQNPolicy(RecurrentQPolicy):
@@ -49,6 +52,7 @@ class DRQNPolicy(RecurrentQPolicy):
         # Not ``features_extractor_class``: SB3's BaseModel.__init__ overwrites that attribute with its own default.
         self.frame_extractor_class = features_extractor_class or self.default_features_extractor
         self.frame_extractor_kwargs = dict(features_extractor_kwargs or {})
+        self.min_image_side = NATURE_CNN_MIN_SIDE if self.frame_extractor_class is NatureCNN else 0
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
 
     def make_encoder(self) -> RecurrentEncoder:
@@ -98,6 +102,7 @@ class DARQNPolicy(RecurrentQPolicy):
     """
 
     requires_image = True
+    min_image_side = NATURE_CNN_MIN_SIDE
 
     def __init__(
         self,
@@ -142,8 +147,11 @@ class AGDQNPolicy(RecurrentQPolicy):
         glimpse_kwargs: dict[str, Any] | None = None,
         **kwargs: Any,
     ) -> None:
-        self.n_glimpses = n_glimpses
-        self.glimpse_size = glimpse_size
+        for name, value in (("n_glimpses", n_glimpses), ("glimpse_size", glimpse_size)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"`{name}` must be an integer >= 1, got {value!r}")
+        self.n_glimpses = int(n_glimpses)
+        self.glimpse_size = int(glimpse_size)
         self.glimpse_kwargs = dict(glimpse_kwargs or {})
         if kwargs.get("lstm_hidden_size", 1) < 1:
             raise ValueError("`lstm_hidden_size` must be >= 1 for AGDQNPolicy (its attention reads LSTM1's state)")

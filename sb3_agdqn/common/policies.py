@@ -12,7 +12,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import is_image_space, preprocess_obs
+from stable_baselines3.common.preprocessing import is_image_space, is_image_space_channels_first, preprocess_obs
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
@@ -205,6 +205,7 @@ class RecurrentQPolicy(BasePolicy):
     q_net: RecurrentQNetwork
     q_net_target: RecurrentQNetwork
     requires_image: bool | None = None  # True: image encoder, False: vector encoder, None: either
+    min_image_side: int = 0  # smallest image height/width the encoder accepts (0: any)
 
     def __init__(
         self,
@@ -258,6 +259,15 @@ class RecurrentQPolicy(BasePolicy):
                 f"`policy` {type(self).__name__} needs image observations (uint8 Box of shape (C, H, W) or "
                 f"(H, W, C)), got {observation_space}; use 'MlpDRQNPolicy' or 'MlpPolicy' for vectors"
             )
+        if self.min_image_side and is_image and len(observation_space.shape) == 3:
+            shape = observation_space.shape
+            h, w = shape[1:] if is_image_space_channels_first(observation_space) else shape[:2]
+            if min(h, w) < self.min_image_side:
+                raise ValueError(
+                    f"`policy` {type(self).__name__} needs images of at least {self.min_image_side}x"
+                    f"{self.min_image_side} pixels (its NatureCNN encoder), got {h}x{w}; use a larger image_size "
+                    f"or 'AGDQNPolicy' (any size)"
+                )
         if self.requires_image is False and is_image:
             raise ValueError(
                 f"`policy` {type(self).__name__} is for vector observations, got the image space "

@@ -1,0 +1,261 @@
+"""Every bad input named: one row per bad input, with the message it must give (issue 13)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import uav_env  # noqa: F401  (registers the ids)
+from sb3_agdqn import AGDQN
+from uav_env.course import FORWARD, Course, Layout
+from uav_env.obstacle_avoidance import UAVObstacleAvoidanceEnv
+
+SMALL = dict(policy_kwargs=dict(n_glimpses=2, glimpse_size=8, lstm_hidden_size=16), buffer_size=64)
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = gym.make("UAVObstacleAvoidance-v0", image_size=16, n_obstacles=2)
+    yield e
+    e.close()
+
+
+# --------------------------------------------------------------------------- AGDQN arguments
+@pytest.mark.parametrize(
+    "argument, value, message",
+    [
+        ("gamma", 1.5, r"`gamma` must be a number in \[0, 1\], got 1.5"),
+        ("gamma", -0.1, r"`gamma` must be a number in \[0, 1\], got -0.1"),
+        ("gamma", "0.9", r"`gamma` must be a number in \[0, 1\], got '0.9'"),
+        ("tau", 2.0, r"`tau` must be a number in \[0, 1\], got 2.0"),
+        ("exploration_initial_eps", 1.1, r"`exploration_initial_eps` must be a number in \[0, 1\]"),
+        ("exploration_final_eps", -0.5, r"`exploration_final_eps` must be a number in \[0, 1\]"),
+        ("exploration_fraction", 3, r"`exploration_fraction` must be a number in \[0, 1\], got 3"),
+        ("batch_size", 0, r"`batch_size` must be an integer >= 1, got 0"),
+        ("batch_size", 2.5, r"`batch_size` must be an integer >= 1, got 2.5"),
+        ("batch_size", True, r"`batch_size` must be an integer >= 1, got True"),
+        ("sequence_length", 2.5, r"`sequence_length` must be an integer >= 1 \(or None"),
+        ("sequence_length", 0, r"`sequence_length` must be an integer >= 1 \(or None"),
+        ("burn_in", 2.5, r"`burn_in` must be an integer >= 0, got 2.5"),
+        ("burn_in", -1, r"`burn_in` must be an integer >= 0, got -1"),
+        ("n_steps", 2.5, r"`n_steps` must be an integer >= 1, got 2.5"),
+        ("n_steps", 0, r"`n_steps` must be an integer >= 1, got 0"),
+        ("learning_starts", -1, r"`learning_starts` must be an integer >= 0, got -1"),
+        ("learning_starts", 1.5, r"`learning_starts` must be an integer >= 0, got 1.5"),
+        ("buffer_size", 0, r"`buffer_size` must be an integer >= 1, got 0"),
+        ("buffer_size", 1e4, r"`buffer_size` must be an integer >= 1, got 10000.0"),
+        ("train_freq", 0, r"`train_freq` must be an integer >= 1 or a pair"),
+        ("train_freq", (4, "epoch"), r"`train_freq` must be an integer >= 1 or a pair"),
+        ("train_freq", 1.5, r"`train_freq` must be an integer >= 1 or a pair"),
+        ("target_update_interval", 0, r"`target_update_interval` must be an integer >= 1, got 0"),
+    ],
+)
+def test_agdqn_refuses(env, argument, value, message):
+    with pytest.raises(ValueError, match=message):
+        AGDQN("AGDQNPolicy", env, **{**SMALL, argument: value})
+
+
+def test_agdqn_accepts_numpy_scalars_and_burn_in_beyond_the_sequence(env):
+    # burn_in precedes the trained steps (T = burn_in + sequence_length, docs/algorithm.md): a burn-in longer
+    # than the sequence is legitimate (R2D2 uses 40 + 80), so it is not refused.
+    model = AGDQN("AGDQNPolicy", env, **{**SMALL, "batch_size": np.int64(4)}, sequence_length=2, burn_in=4,
+                  gamma=np.float32(0.9), train_freq=(1, "episode"))
+    assert model.batch_size == 4
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(n_glimpses=0), r"`n_glimpses` must be an integer >= 1, got 0"),
+        (dict(n_glimpses=2.5), r"`n_glimpses` must be an integer >= 1, got 2.5"),
+        (dict(n_glimpses=True), r"`n_glimpses` must be an integer >= 1, got True"),
+        (dict(glimpse_size=8.0), r"`glimpse_size` must be an integer >= 1, got 8.0"),
+        (dict(glimpse_size=-1), r"`glimpse_size` must be an integer >= 1, got -1"),
+        (dict(glimpse_size=32), r"`glimpse_size` \(32\) must not exceed the image's smaller side \(16\)"),
+    ],
+)
+def test_agdqn_policy_refuses(env, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        AGDQN("AGDQNPolicy", env, buffer_size=64, policy_kwargs={"n_glimpses": 2, "glimpse_size": 8, **kwargs})
+
+
+@pytest.mark.parametrize("policy", ["DRQNPolicy", "DARQNPolicy", "CnnPolicy"])
+def test_nature_cnn_policies_name_their_minimum_image_size(env, policy):
+    with pytest.raises(ValueError, match=rf"`policy` {policy} needs images of at least 36x36 pixels .* got 16x16"):
+        AGDQN(policy, env, buffer_size=64)
+
+
+def test_nature_cnn_minimum_is_exact():
+    e = gym.make("UAVObstacleAvoidance-v0", image_size=36, n_obstacles=0)
+    try:
+        AGDQN("CnnPolicy", e, buffer_size=64)  # 36 px works
+    finally:
+        e.close()
+    e = gym.make("UAVObstacleAvoidance-v0", image_size=(36, 35), n_obstacles=0)
+    try:
+        with pytest.raises(ValueError, match="at least 36x36 pixels"):
+            AGDQN("CnnPolicy", e, buffer_size=64)
+    finally:
+        e.close()
+
+
+# --------------------------------------------------------------------------- files
+def test_load_missing_names_the_path(tmp_path):
+    path = tmp_path / "missing"
+    with pytest.raises(FileNotFoundError, match=r"no saved model at '.*missing' \(nor '.*missing.zip'\)"):
+        AGDQN.load(str(path))
+    with pytest.raises(FileNotFoundError, match=r"no saved model at '.*missing.zip' \(nor '.*missing.zip.zip'\)"):
+        AGDQN.load(str(path) + ".zip")
+
+
+def test_save_unwritable_names_the_path(env, tmp_path):
+    model = AGDQN("AGDQNPolicy", env, **SMALL)
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    with pytest.raises(OSError, match=r"cannot write the model to '.*a_file/model.zip'"):
+        model.save(str(blocker / "model.zip"))
+
+
+def test_load_replay_buffer_missing_names_the_path(env, tmp_path):
+    model = AGDQN("AGDQNPolicy", env, **SMALL)
+    with pytest.raises(FileNotFoundError, match=r"no replay buffer at '.*nothing'"):
+        model.load_replay_buffer(str(tmp_path / "nothing"))
+
+
+@pytest.mark.parametrize(
+    "other, field",
+    [
+        (dict(sequence_length=3), "sequence_length"),
+        (dict(sequence_length=2, burn_in=2), "burn_in"),
+        (dict(sequence_length=2, start_state="zero"), "state_shapes"),
+        (dict(sequence_length=2, policy_kwargs=dict(n_glimpses=3, glimpse_size=8, lstm_hidden_size=16)),
+         "state_shapes"),
+    ],
+)
+def test_load_replay_buffer_checks_the_model_and_keeps_the_old_buffer(env, tmp_path, other, field):
+    source = AGDQN("AGDQNPolicy", env, **{**SMALL, **other})
+    source.save_replay_buffer(tmp_path / "buffer")
+    model = AGDQN("AGDQNPolicy", env, **SMALL, sequence_length=2)
+    before = model.replay_buffer
+    with pytest.raises(ValueError, match=rf"does not fit this model: its {field} is .* keeps its current buffer"):
+        model.load_replay_buffer(tmp_path / "buffer")
+    assert model.replay_buffer is before
+
+
+def test_load_replay_buffer_checks_the_observation_space(env, tmp_path):
+    other = gym.make("UAVObstacleAvoidance-v0", image_size=20, n_obstacles=0)
+    try:
+        AGDQN("AGDQNPolicy", other, **SMALL).save_replay_buffer(tmp_path / "buffer")
+    finally:
+        other.close()
+    model = AGDQN("AGDQNPolicy", env, **SMALL)
+    with pytest.raises(ValueError, match="its observation_space is"):
+        model.load_replay_buffer(tmp_path / "buffer")
+
+
+def test_load_replay_buffer_accepts_a_matching_buffer(env, tmp_path):
+    source = AGDQN("AGDQNPolicy", env, **SMALL, sequence_length=2)
+    source.save_replay_buffer(tmp_path / "buffer")
+    model = AGDQN("AGDQNPolicy", env, **SMALL, sequence_length=2)
+    model.load_replay_buffer(tmp_path / "buffer")
+    assert model.replay_buffer is not source.replay_buffer
+
+
+# --------------------------------------------------------------------------- env
+@pytest.fixture()
+def bare_env():
+    e = UAVObstacleAvoidanceEnv(image_size=16, n_obstacles=0)
+    yield e
+    e.close()
+
+
+@pytest.mark.parametrize("action", [True, False, np.bool_(True), 2.0, 3, -1, "2", None, np.array([2])])
+def test_env_refuses_non_integer_actions(bare_env, action):
+    bare_env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"action must be 0 \(left\), 1 \(right\) or 2 \(forward\), got"):
+        bare_env.step(action)
+
+
+@pytest.mark.parametrize("action", [2, np.int64(2), np.int32(2), np.uint8(2), np.array(2)])
+def test_env_keeps_integer_actions(bare_env, action):
+    bare_env.reset(seed=0)
+    _, reward, terminated, _, _ = bare_env.step(action)
+    assert (reward, terminated) == (2.0, False)
+
+
+def test_env_refuses_a_step_after_termination(bare_env):
+    bare_env.reset(seed=0)
+    for _ in range(bare_env.course.n_rows):
+        *_, terminated, _, info = bare_env.step(FORWARD)
+    assert terminated and info["is_success"]
+    with pytest.raises(RuntimeError, match=r"step\(\) after the episode terminated .* call reset\(\) first"):
+        bare_env.step(FORWARD)
+    bare_env.reset(seed=0)  # reset makes it steppable again
+    bare_env.step(FORWARD)
+
+
+def test_env_step_after_a_collision_is_refused(bare_env):
+    layout = Layout(start=(0.0, 0.0), kinds=("pillar",), centers=[[1.0, 0.0]], sizes=[[0.5, 0.5]], velocities=[0.0])
+    bare_env.reset(options={"layout": layout})
+    *_, terminated, _, info = bare_env.step(FORWARD)
+    assert terminated and info["collision"]
+    with pytest.raises(RuntimeError, match="after the episode terminated"):
+        bare_env.step(FORWARD)
+
+
+def test_time_limit_truncation_is_not_termination():
+    e = gym.make("UAVObstacleAvoidance-v0", image_size=16, n_obstacles=0, max_episode_steps=2)
+    try:
+        e.reset(seed=0)
+        e.step(0)
+        *_, terminated, truncated, _ = e.step(1)
+        assert truncated and not terminated
+        e.step(0)  # truncated by the wrapper only: the env itself can go on (gymnasium leaves this to the user)
+    finally:
+        e.close()
+
+
+def test_env_render_mode_human_is_refused():
+    with pytest.raises(ValueError, match=r"one of \['rgb_array'\], got 'human' \(there is no window"):
+        UAVObstacleAvoidanceEnv(render_mode="human", image_size=16)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(centers=[[np.nan, 0.0]]), r"layout: centers must be finite \(no NaN or inf\)"),
+        (dict(sizes=[[np.inf, 0.5]]), r"layout: sizes must be finite"),
+        (dict(velocities=[np.nan]), r"layout: velocities must be finite"),
+        (dict(sizes=[[0.0, 0.5]]), r"layout: sizes must be > 0"),
+        (dict(start=(0.0, np.nan)), r"layout: start must be an \(x, y\) pair of finite numbers"),
+        (dict(start="a"), r"layout: start must be an \(x, y\) pair of numbers"),
+        (dict(start=(0.0, 1.0, 2.0)), r"layout: start must be an \(x, y\) pair of finite numbers"),
+        (dict(kinds=("tree",)), r"layout: unknown obstacle kinds \['tree'\]"),
+        (dict(centers=[[2.0, 0.0], [3.0, 0.0]]), r"layout: kinds, centers, sizes and velocities must have the same"),
+    ],
+)
+def test_layout_refuses(kwargs, message):
+    base = dict(start=(0.0, 0.0), kinds=("pillar",), centers=[[2.0, 0.0]], sizes=[[0.5, 0.5]], velocities=[0.0])
+    with pytest.raises(ValueError, match=message):
+        Layout(**{**base, **kwargs})
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(start=(0.0, 5.0)), r"layout: start y must be a lattice column inside the walls"),
+        (dict(start=(0.0, 0.5)), r"layout: start y must be a lattice column"),
+        (dict(start=(1.0, 0.0)), r"layout: start must lie on the start line x = 0"),
+        (dict(centers=[[2.0, 3.9]]), r"layout: obstacle 0 .* pokes through a side wall"),
+        (dict(velocities=[4.0]), r"layout: obstacle 0 moves 4.0 m/step, more than its wall bound"),
+        (dict(centers=[[0.2, 0.0]]), r"layout: obstacle 0 overlaps the drone at the start"),
+    ],
+)
+def test_env_refuses_unflyable_layouts(bare_env, kwargs, message):
+    base = dict(start=(0.0, 0.0), kinds=("pillar",), centers=[[2.0, 0.0]], sizes=[[0.5, 0.5]], velocities=[0.0])
+    layout = Layout(**{**base, **kwargs})
+    with pytest.raises(ValueError, match=message):
+        bare_env.reset(options={"layout": layout})
+    with pytest.raises(ValueError, match=message):
+        layout.check(Course())
