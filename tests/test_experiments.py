@@ -157,7 +157,7 @@ def test_report_refuses_runs_on_different_envs(tmp_path):
 
 
 def test_bad_arguments_give_clear_errors(capsys, tmp_path):
-    with pytest.raises(StudyError, match="unknown study 'nope'; choose one of comparison, glimpses, extensions"):
+    with pytest.raises(StudyError, match="unknown study 'nope'; choose one of comparison, glimpses, crosscheck, ext"):
         build_specs("nope")
     with pytest.raises(StudyError, match=r"unknown algorithm\(s\) \['ppo'\] .*choose from agdqn, darqn"):
         build_specs("comparison", algos=["ppo"])
