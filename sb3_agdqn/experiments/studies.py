@@ -331,6 +331,15 @@ def build_specs(
     unknown = sorted(set(overrides) - {"*"} - set(chosen))
     if unknown:
         raise StudyError(f"--set names algorithm(s) {unknown} not in this run; choose from {', '.join(chosen)}")
+    everywhere = overrides.get("*", {})
+    if everywhere:
+        known = set(ZOO_ONLY_KEYS).union(*(
+            inspect.signature(algorithm_class(entries[name].algo_class).__init__).parameters for name in chosen
+        ))
+        typos = sorted(set(everywhere) - known)
+        if typos:
+            raise StudyError(f"--set {typos[0]}: no algorithm of this run ({', '.join(chosen)}) has an argument "
+                             f"{typos[0]!r}")
     # One budget and one env for the whole study: the reference entry's (the study's first, AG-DQN), not each
     # config's own n_timesteps; a config without env_kwargs (the RecurrentPPO fallback) flies the same env.
     reference = _resolve(STUDIES[study][0], env_id, image_size, None, overrides, config_dir)
@@ -405,7 +414,8 @@ def _resolve(
     if policy_kwargs:
         config["policy_kwargs"] = policy_kwargs
     config = _merge(config, entry.overrides)
-    accepted = set(inspect.signature(algorithm_class(entry.algo_class).__init__).parameters)
+    parameters = inspect.signature(algorithm_class(entry.algo_class).__init__).parameters
+    accepted = set(parameters)
     for target in ("*", entry.name):
         extra = overrides.get(target, {})
         if target == "*":
@@ -413,6 +423,8 @@ def _resolve(
         bad = sorted(set(extra) - accepted - set(ZOO_ONLY_KEYS))
         if bad:
             raise StudyError(f"--set {entry.name}.{bad[0]}: {entry.algo_class} has no argument {bad[0]!r}")
+        for key, value in extra.items():
+            _check_override_type(entry, target, key, value, parameters[key].default if key in parameters else None)
         config = _merge(config, extra)
     n_timesteps = int(steps if steps is not None else config.get("n_timesteps", 50_000))
     if config.get("normalize"):
@@ -423,6 +435,22 @@ def _resolve(
         if key != "policy":
             config.pop(key, None)
     return config, source, run_env, n_timesteps
+
+
+def _check_override_type(entry: StudyEntry, target: str, key: str, value: Any, default: Any) -> None:
+    """Refuse a ``--set`` value whose type cannot be the argument's: judged by the type of its default."""
+    if isinstance(default, bool):
+        ok, wanted = isinstance(value, bool), "true or false"
+    elif isinstance(default, int):
+        ok, wanted = isinstance(value, int) and not isinstance(value, bool), "an integer"
+    elif isinstance(default, float):
+        ok, wanted = isinstance(value, (int, float)) and not isinstance(value, bool), "a number"
+    else:
+        return
+    if not ok:
+        name = key if target == "*" else f"{target}.{key}"
+        hint = " (YAML reads 1e4 as text: write 10000 or 1.0e+4)" if isinstance(value, str) else ""
+        raise StudyError(f"--set {name}={value!r}: {entry.algo_class}'s {key} must be {wanted}{hint}")
 
 
 def _default_policy(entry: StudyEntry) -> str:
