@@ -2,11 +2,23 @@
 dead lock holders and resumes restore the random state."""
 
 
+import json
+import os
+import pickle
+import random
+import subprocess
+import sys
+import time
+
+import numpy as np
 import pytest
+import torch as th
 
 pytest.importorskip("uav_env")
 
-from sb3_agdqn.experiments import build_specs
+from sb3_agdqn.experiments import build_specs, run_one
+from sb3_agdqn.experiments.envs import make_train_env
+from sb3_agdqn.experiments.runs import RunLocked, _acquire_lock, _alive, _load_or_create, _Run, algorithm_class
 from sb3_agdqn.experiments.studies import StudyError, parse_set
 
 
@@ -40,3 +52,90 @@ def test_set_applies_a_key_to_the_algorithms_that_have_it():
     assert out["dqn"].hyperparams["buffer_size"] == 400
     with pytest.raises(StudyError, match=r"--set burn_in: no algorithm of this run \(dqn\)"):
         specs(["burn_in=2"], algos=("dqn",))
+
+
+# ------------------------------------------------------------------------------------------ checkpoints
+TINY = {"*": dict(learning_starts=150, buffer_size=400, batch_size=4, target_update_interval=100)}
+
+
+def tiny_spec(steps=300):
+    return build_specs("comparison", algos=["ddqn"], seeds=[0], steps=steps, eval_freq=50, eval_episodes=2,
+                       image_size=36, overrides=TINY, checkpoint_freq=100)[0]
+
+
+def test_two_checkpoints_kept_and_a_damaged_newest_falls_back(tmp_path, capsys):
+    spec = tiny_spec()
+    run_dir = tmp_path / spec.run_id
+    run_one(spec, tmp_path, verbose=0, keep_buffer=True, stop_after=250)  # checkpoints at 100 and 200
+    pointer = json.loads((run_dir / "checkpoint.json").read_text())
+    assert pointer["num_timesteps"] == 200 and pointer["previous"]["num_timesteps"] == 100
+    assert sorted(p.name for p in run_dir.glob("checkpoint_*/")) == ["checkpoint_000000100", "checkpoint_000000200"]
+    (run_dir / pointer["folder"] / "model.zip").write_bytes(b"damaged")
+    capsys.readouterr()
+    done = run_one(spec, tmp_path, verbose=0)
+    assert done["resumed_from"] == 100 and done["num_timesteps"] == 300
+    assert "checkpoint checkpoint_000000200 is damaged" in capsys.readouterr().out
+    final = json.loads((run_dir / "final.json").read_text())
+    assert final["checkpoint_fallback"]["used"] == "checkpoint_000000100"
+    assert final["checkpoint_fallback"]["damaged"][0]["folder"] == "checkpoint_000000200"
+    assert final["replay_buffer_lost"] is False
+
+
+def test_a_damaged_buffer_also_falls_back_and_both_damaged_start_over(tmp_path):
+    spec = tiny_spec()
+    run_dir = tmp_path / spec.run_id
+    run_one(spec, tmp_path, verbose=0, keep_buffer=True, stop_after=250)
+    (run_dir / "checkpoint_000000200" / "replay_buffer.pkl").write_bytes(b"\x80junk")
+    (run_dir / "checkpoint_000000100" / "model.zip").write_bytes(b"")
+    done = run_one(spec, tmp_path, verbose=0)
+    assert done["resumed_from"] is None and done["num_timesteps"] == 300
+    assert done["checkpoint_fallback"]["used"] is None and len(done["checkpoint_fallback"]["damaged"]) == 2
+
+
+def test_a_lost_buffer_is_recorded(tmp_path):
+    spec = tiny_spec()
+    run_dir = tmp_path / spec.run_id
+    run_one(spec, tmp_path, verbose=0, keep_buffer=True, stop_after=150)
+    (run_dir / "checkpoint_000000100" / "replay_buffer.pkl").unlink()
+    done = run_one(spec, tmp_path, verbose=0)
+    assert done["resumed_from"] == 100 and done["replay_buffer_lost"] is True
+    assert json.loads((run_dir / "final.json").read_text())["replay_buffer_lost"] is True
+
+
+def test_resume_restores_the_random_state_of_the_checkpoint(tmp_path):
+    spec = tiny_spec()
+    run_dir = tmp_path / spec.run_id
+    run_one(spec, tmp_path, verbose=0, keep_buffer=True, stop_after=150)
+    saved = pickle.loads((run_dir / "checkpoint_000000100" / "rng_state.pkl").read_bytes())
+    np.random.seed(12345)  # noqa: NPY002
+    train_env = make_train_env(spec.env_id, spec.env_kwargs, spec.n_envs, spec.seed, spec.frame_stack)
+    try:
+        run = _Run(spec, run_dir, None, 0)  # type: ignore[arg-type]
+        _, done = _load_or_create(algorithm_class(spec.algo_class), spec, run, train_env)
+    finally:
+        train_env.close()
+    assert done == 100
+    state = np.random.get_state()  # noqa: NPY002
+    assert np.array_equal(state[1], saved["numpy"][1]) and state[2] == saved["numpy"][2]
+    assert th.equal(th.get_rng_state(), saved["torch"])
+    assert random.getstate() == saved["python"]
+
+
+def test_a_zombie_or_dead_lock_holder_holds_no_lock(tmp_path):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    deadline = time.time() + 10
+    while _alive(child.pid) and time.time() < deadline:  # exited but not reaped: a zombie
+        time.sleep(0.05)
+    assert not _alive(child.pid)
+    (run_dir / "lock").write_text(str(child.pid))
+    lock = _acquire_lock(run_dir)
+    assert lock.read_text() == str(os.getpid())
+    lock.unlink()
+    child.wait()  # reaped: the pid is gone altogether
+    (run_dir / "lock").write_text(str(child.pid))
+    _acquire_lock(run_dir).unlink()
+    (run_dir / "lock").write_text(str(os.getpid()))  # a live holder still locks
+    with pytest.raises(RunLocked, match=f"being run by process {os.getpid()}"):
+        _acquire_lock(run_dir)

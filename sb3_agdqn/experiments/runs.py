@@ -5,14 +5,17 @@ A run folder ``<runs>/<name>/seed_<seed>/`` holds:
 
 - ``spec.json``: the run spec (a rerun with a different spec, other than a longer budget, is refused);
 - ``curve.csv``: one row per evaluation on the unseen layouts (see :data:`CURVE_COLUMNS`);
-- ``checkpoint.json`` and ``checkpoint_<steps>/``: the latest checkpoint (``model.zip``, ``replay_buffer.pkl``);
+- ``checkpoint.json`` and ``checkpoint_<steps>/``: the two latest checkpoints (``model.zip``, ``replay_buffer.pkl``,
+  ``rng_state.pkl``); the pointer names the newest and, under ``previous``, the one before it, which a resume
+  falls back to when the newest is damaged (said in the log and in ``final.json``'s ``checkpoint_fallback``);
 - ``final.json``: written last, when the run has its full budget (the "finished" marker), with ``model.zip``.
 
 Every file is written to a temporary name, flushed and ``os.replace``-d, and a checkpoint becomes the one a
 resume uses only when ``checkpoint.json`` (the pointer, written last) names it, so a crash at any moment
 leaves the previous checkpoint usable. A run without ``final.json`` restarts from the checkpoint the pointer
-names: ``load``, ``load_replay_buffer``, ``learn(reset_num_timesteps=False)``; evaluation rows written after
-that checkpoint are dropped (they are redone).
+names: ``load``, ``load_replay_buffer``, the python/numpy/torch random states of the checkpoint,
+``learn(reset_num_timesteps=False)``; evaluation rows written after that checkpoint are dropped (they are
+redone). A resume without a replay buffer says so in ``final.json`` (``replay_buffer_lost``).
 """
 
 import csv
@@ -20,6 +23,8 @@ import importlib
 import json
 import math
 import os
+import pickle
+import random
 import shutil
 import time
 import traceback
@@ -50,6 +55,7 @@ CURVE_COLUMNS = ("eval_step", "timesteps", "train_wall_s", "wall_s", "discounted
                  "success_rate", "flight_distance", "collision_rate", "length")
 FINAL_MARKER = "final.json"
 POINTER = "checkpoint.json"
+RNG_FILE = "rng_state.pkl"
 # Spec fields a rerun may change without starting over: a longer budget extends a run.
 MUTABLE_FIELDS = ("n_timesteps", "checkpoint_freq", "label", "config_source")
 
@@ -214,13 +220,19 @@ def _acquire_lock(run_dir: Path) -> Path:
 
 
 def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs: a zombie (exited, not yet reaped: state Z or X in /proc/<pid>/stat) holds no lock."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
         return True
-    return True
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True  # no /proc (not Linux) or the process just went: kill(pid, 0) said it exists
+    state = stat.rpartition(")")[2].split()[:1]  # the command name in parentheses may hold spaces
+    return state not in (["Z"], ["X"])
 
 
 # ----------------------------------------------------------------------------------------------- runner
@@ -287,6 +299,7 @@ class _Run:
         self.next_eval = 0
         self.next_checkpoint = spec.checkpoint_freq
         self.stop_after: int | None = None
+        self.resume_notes: dict[str, Any] = dict(checkpoint_fallback=None, replay_buffer_lost=False)
 
     def clocks(self) -> tuple[float, float]:
         elapsed = time.perf_counter() - self.session_start
@@ -324,11 +337,18 @@ class _Run:
         atomic_write(folder / "model.zip", lambda tmp: model.save(tmp))
         if isinstance(model, OffPolicyAlgorithm):
             atomic_write(folder / "replay_buffer.pkl", lambda tmp: model.save_replay_buffer(tmp))
+        atomic_write(folder / RNG_FILE, lambda tmp: tmp.write_bytes(pickle.dumps(_rng_state())))
         self.overhead_s += time.perf_counter() - start  # the clocks below exclude this save
         train_wall_s, wall_s = self.clocks()
-        write_json(self.dir / POINTER, dict(folder=folder.name, num_timesteps=t, train_wall_s=train_wall_s,
-                                            wall_s=wall_s, replay_buffer=isinstance(model, OffPolicyAlgorithm)))
-        _remove_other_checkpoints(self.dir, keep=folder.name)
+        entry = dict(folder=folder.name, num_timesteps=t, train_wall_s=train_wall_s,
+                     wall_s=wall_s, replay_buffer=isinstance(model, OffPolicyAlgorithm))
+        # The two newest checkpoints are kept: the pointer names the newest and the one before it.
+        previous = _read_pointer(self.dir)
+        previous.pop("previous", None)
+        if previous.get("folder") == folder.name or not (self.dir / str(previous.get("folder"))).is_dir():
+            previous = {}
+        write_json(self.dir / POINTER, {**entry, "previous": previous or None})
+        _remove_other_checkpoints(self.dir, keep=folder.name, also=previous.get("folder"))
         self.next_checkpoint = self.spec.checkpoint_freq * (t // self.spec.checkpoint_freq + 1)
 
 
@@ -338,10 +358,29 @@ def _nanmean(values: np.ndarray) -> float:
     return float(values.mean()) if values.size else math.nan
 
 
-def _remove_other_checkpoints(run_dir: Path, keep: str | None) -> None:
+def _remove_other_checkpoints(run_dir: Path, keep: str | None, also: str | None = None) -> None:
     for folder in run_dir.glob("checkpoint_*"):
-        if folder.is_dir() and folder.name != keep:
+        if folder.is_dir() and folder.name not in (keep, also):
             shutil.rmtree(folder, ignore_errors=True)
+
+
+def _read_pointer(run_dir: Path) -> dict[str, Any]:
+    try:
+        pointer = json.loads((run_dir / POINTER).read_text())
+    except (OSError, ValueError):
+        return {}
+    return pointer if isinstance(pointer, dict) else {}
+
+
+def _rng_state() -> dict[str, Any]:
+    """The global random states a run draws from (python, numpy, torch), saved with each checkpoint."""
+    return dict(python=random.getstate(), numpy=np.random.get_state(), torch=th.get_rng_state())  # noqa: NPY002
+
+
+def _restore_rng_state(state: dict[str, Any]) -> None:
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])  # noqa: NPY002
+    th.set_rng_state(state["torch"])
 
 
 def check_spec(run_dir: Path, spec: RunSpec, write: bool = False) -> None:
@@ -413,7 +452,8 @@ def run_one(
         atomic_write(run_dir / "model.zip", lambda tmp: model.save(tmp))
         final = dict(run=spec.run_id, status="finished", num_timesteps=model.num_timesteps,
                      train_wall_s=train_wall_s, wall_s=wall_s, resumed_from=resumed_from,
-                     final=run.rows[-1], torch_threads=th.get_num_threads(), finished_at=time.time())
+                     final=run.rows[-1], torch_threads=th.get_num_threads(), finished_at=time.time(),
+                     **run.resume_notes)
         write_json(run_dir / FINAL_MARKER, final)
         if not keep_buffer:
             (run_dir / POINTER).unlink(missing_ok=True)
@@ -432,29 +472,53 @@ def _load_or_create(
     run_dir = run.dir
     pointer_path = run_dir / POINTER
     source: Path | None = None
-    buffer: Path | None = None
     pointer: dict[str, Any] = {}
+    model: BaseAlgorithm | None = None
+    rng: dict[str, Any] | None = None
     if pointer_path.is_file():
-        pointer = json.loads(pointer_path.read_text())
-        source = run_dir / pointer["folder"] / "model.zip"
-        buffer = run_dir / pointer["folder"] / "replay_buffer.pkl"
-        _remove_other_checkpoints(run_dir, keep=pointer["folder"])  # half-written newer ones
+        newest = _read_pointer(run_dir)
+        candidates = [c for c in (newest, newest.get("previous")) if isinstance(c, dict) and c.get("folder")]
+        _remove_other_checkpoints(run_dir, keep=candidates[0]["folder"] if candidates else None,
+                                  also=candidates[1]["folder"] if len(candidates) > 1 else None)  # half-written
+        damaged: list[dict[str, str]] = []
+        for candidate in candidates:
+            folder = run_dir / candidate["folder"]
+            try:
+                model, rng = _load_checkpoint(cls, folder, train_env, spec, run)
+            except Exception as error:  # a damaged checkpoint: try the one before it
+                damaged.append(dict(folder=candidate["folder"], error=f"{type(error).__name__}: {error}"))
+                print(f"[{spec.run_id}] checkpoint {candidate['folder']} is damaged ({damaged[-1]['error']})"
+                      + ("; falling back to the one before it" if candidate is not candidates[-1] else ""), flush=True)
+                continue
+            pointer = candidate
+            break
+        if damaged:
+            used = pointer.get("folder") if model is not None else None
+            run.resume_notes["checkpoint_fallback"] = dict(damaged=damaged, used=used)
+            for bad in damaged:
+                shutil.rmtree(run_dir / bad["folder"], ignore_errors=True)
+            if model is None:
+                print(f"[{spec.run_id}] no usable checkpoint: starting over", flush=True)
+                pointer_path.unlink(missing_ok=True)
+            else:
+                write_json(pointer_path, {**pointer, "previous": None})
     elif (run_dir / FINAL_MARKER).is_file() and (run_dir / "model.zip").is_file():
         pointer = json.loads((run_dir / FINAL_MARKER).read_text())  # extending a finished run
         source = run_dir / "model.zip"
     else:
         _remove_other_checkpoints(run_dir, keep=None)
-    if source is None:
+    if source is not None:
+        model = cls.load(source, env=train_env, device="cpu")
+        if isinstance(model, OffPolicyAlgorithm):
+            print(f"[{spec.run_id}] no replay buffer kept: continuing with an empty one", flush=True)
+            run.resume_notes["replay_buffer_lost"] = True
+    if model is None:
         (run_dir / "curve.csv").unlink(missing_ok=True)
         model = cls(spec.policy, train_env, seed=spec.seed, device="cpu", verbose=0,
                     **materialize(spec.hyperparams))
         return model, None
-    model = cls.load(source, env=train_env, device="cpu")
-    if isinstance(model, OffPolicyAlgorithm):
-        if buffer is not None and buffer.is_file():
-            model.load_replay_buffer(buffer)
-        else:
-            print(f"[{spec.run_id}] no replay buffer kept: continuing with an empty one", flush=True)
+    if rng is not None:
+        _restore_rng_state(rng)  # the random streams go on where the checkpoint left them (load re-seeds)
     done = int(model.num_timesteps)
     train_env.seed(spec.seed + done)  # new episodes after a resume, not a replay of the first ones
     run.rows = [row for row in read_curve(run_dir / "curve.csv") if row["timesteps"] <= done]
@@ -466,6 +530,23 @@ def _load_or_create(
     run.next_checkpoint = spec.checkpoint_freq * (done // spec.checkpoint_freq + 1)
     (run_dir / FINAL_MARKER).unlink(missing_ok=True)
     return model, done
+
+
+def _load_checkpoint(
+    cls: type[BaseAlgorithm], folder: Path, train_env: VecEnv, spec: RunSpec, run: _Run
+) -> tuple[BaseAlgorithm, dict[str, Any] | None]:
+    """Model, replay buffer and random state of one checkpoint folder; raises when any of them is damaged."""
+    model = cls.load(folder / "model.zip", env=train_env, device="cpu")
+    if isinstance(model, OffPolicyAlgorithm):
+        buffer = folder / "replay_buffer.pkl"
+        if buffer.is_file():
+            model.load_replay_buffer(buffer)
+        else:
+            print(f"[{spec.run_id}] no replay buffer kept: continuing with an empty one", flush=True)
+            run.resume_notes["replay_buffer_lost"] = True
+    rng_path = folder / RNG_FILE
+    rng = pickle.loads(rng_path.read_bytes()) if rng_path.is_file() else None
+    return model, rng
 
 
 def _worker(spec: RunSpec, runs_root: str, verbose: int, keep_buffer: bool) -> dict[str, Any]:
