@@ -172,3 +172,17 @@ def test_env_fuzz_fast_obstacles() -> None:
     spec.loader.exec_module(module)
     report = module.fuzz(n_steps=100_000, seed=0)
     assert report["unflagged_overlaps"] == 0, report
+
+
+@pytest.mark.parametrize("speed", [(0.3, 0.7), (0.9, 1.0)])
+def test_generated_layouts_stay_solvable_with_fast_movers(speed):
+    from uav_env.course import Difficulty, generate_layout
+
+    difficulty = Difficulty(n_obstacles=14, dynamic_obstacles=8, dynamic_speed=speed)
+    for seed in range(40):
+        layout = generate_layout(COURSE, difficulty, seed)
+        layout.check(COURSE)
+        sol = solve(COURSE, layout)
+        assert sol is not None
+        flight = Flight(COURSE, layout)
+        assert not any(flight.step(a).collision for a in sol.actions) and flight.finished
