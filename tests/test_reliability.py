@@ -49,6 +49,10 @@ def env():
         ("train_freq", (4, "epoch"), r"`train_freq` must be an integer >= 1 or a pair"),
         ("train_freq", 1.5, r"`train_freq` must be an integer >= 1 or a pair"),
         ("target_update_interval", 0, r"`target_update_interval` must be an integer >= 1, got 0"),
+        ("gradient_steps", 1.5, r"`gradient_steps` must be an integer >= 0, or -1 \(as many as env steps"),
+        ("gradient_steps", -2, r"`gradient_steps` must be an integer >= 0, or -1"),
+        ("max_grad_norm", -1, r"`max_grad_norm` must be a number > 0, got -1"),
+        ("max_grad_norm", 0, r"`max_grad_norm` must be a number > 0, got 0"),
     ],
 )
 def test_agdqn_refuses(env, argument, value, message):

@@ -66,6 +66,14 @@ def check_arguments(**kwargs: Any) -> None:
     if length is not None and (not _is_int(length) or length < 1):
         raise ValueError(f"`sequence_length` must be an integer >= 1 (or None: the policy's default), got {length!r}")
     _check_train_freq(kwargs["train_freq"])
+    steps = kwargs["gradient_steps"]
+    if not _is_int(steps) or steps < -1:
+        raise ValueError(f"`gradient_steps` must be an integer >= 0, or -1 (as many as env steps collected), "
+                         f"got {steps!r}")
+    norm = kwargs["max_grad_norm"]
+    # A negative norm would not fail: torch's clipping would scale the gradients by a negative factor.
+    if isinstance(norm, bool) or not isinstance(norm, (int, float, np.integer, np.floating)) or not norm > 0:
+        raise ValueError(f"`max_grad_norm` must be a number > 0, got {norm!r}")
 
 
 class _AddWithStates:
@@ -159,7 +167,7 @@ class AGDQN(DQN):
             exploration_initial_eps=exploration_initial_eps, exploration_final_eps=exploration_final_eps,
             batch_size=batch_size, buffer_size=buffer_size, learning_starts=learning_starts, burn_in=burn_in,
             n_steps=n_steps, target_update_interval=target_update_interval, sequence_length=sequence_length,
-            train_freq=train_freq,
+            train_freq=train_freq, gradient_steps=gradient_steps, max_grad_norm=max_grad_norm,
         )
         if start_state not in START_STATES:
             raise ValueError(f"`start_state` must be one of {START_STATES}, got {start_state!r}")
