@@ -83,7 +83,7 @@ class Flight:
             hit_by_obstacle = bool(
                 obstacle_hits_drone(
                     obs_boxes, moving, self.centers[:, 1], end, self.course.drone_radius,
-                    self.position[0], self.position[1],
+                    self.position[0], self.position[1], y_new=y_new,
                 )
             )
             # On a hit the obstacle is still placed at its end position; only the final frame shows it.

@@ -162,6 +162,45 @@ class Layout:
         unknown = set(self.kinds) - set(KINDS)
         if unknown:
             raise ValueError(f"layout: unknown obstacle kinds {sorted(unknown)}; allowed: {sorted(KINDS)}")
+        try:
+            start = tuple(float(v) for v in self.start)
+        except (TypeError, ValueError):
+            raise ValueError(f"layout: start must be an (x, y) pair of numbers, got {self.start!r}") from None
+        if len(start) != 2 or not all(math.isfinite(v) for v in start):
+            raise ValueError(f"layout: start must be an (x, y) pair of finite numbers, got {self.start!r}")
+        for name in ("centers", "sizes", "velocities"):
+            if not np.isfinite(getattr(self, name)).all():
+                raise ValueError(f"layout: {name} must be finite (no NaN or inf), got {getattr(self, name).tolist()}")
+        if (self.sizes <= 0).any():
+            raise ValueError(f"layout: sizes must be > 0, got {self.sizes.tolist()}")
+
+    def check(self, course: Course) -> None:
+        """Refuse a layout the course cannot fly: start off the start line or off a lattice column,
+        obstacles beyond the side walls, a speed above the wall bound (more than one bounce per step),
+        or an obstacle overlapping the drone at the start. Raises ``ValueError`` naming the problem."""
+        x, y = self.start
+        if not math.isclose(x, 0.0, abs_tol=1e-9):
+            raise ValueError(f"layout: start must lie on the start line x = 0, got {self.start!r}")
+        if not np.isclose(course.columns, y).any():
+            raise ValueError(
+                f"layout: start y must be a lattice column inside the walls, one of {course.columns.tolist()}, "
+                f"got {y!r}"
+            )
+        bounds = lateral_bounds(course, self.sizes)
+        outside = np.abs(self.centers[:, 1]) > bounds + 1e-9
+        if outside.any():
+            i = int(np.argmax(outside))
+            raise ValueError(f"layout: obstacle {i} (centre {self.centers[i].tolist()}, size {self.sizes[i].tolist()}) "
+                             f"pokes through a side wall (|y| <= {bounds[i]:.3g})")
+        fast = np.abs(self.velocities) > bounds + 1e-9
+        if fast.any():
+            i = int(np.argmax(fast))
+            raise ValueError(f"layout: obstacle {i} moves {self.velocities[i]} m/step, more than its wall bound "
+                             f"{bounds[i]:.3g} (at most one bounce per step)")
+        frac = sweep_fraction(self.boxes(), course.drone_radius, x, y, 0, 1.0)
+        if (frac == 0).any():
+            i = int(np.argmax(frac == 0))
+            raise ValueError(f"layout: obstacle {i} overlaps the drone at the start {self.start!r}")
 
     @property
     def n_obstacles(self) -> int:
@@ -215,8 +254,8 @@ def advance_obstacles(
     :param y: current lateral centres ``(M,)``.
     :param v: lateral velocities (m/step) ``(M,)``; ``|v| <= bound`` so at most one bounce per step.
     :param bound: largest allowed ``|y|`` per obstacle.
-    :return: ``(y_new, v_new, sweep_end)``: the swept region of the step is ``[y, sweep_end]`` (on a bounce
-        it ends at the wall, which also covers the way back).
+    :return: ``(y_new, v_new, sweep_end)``: ``sweep_end`` is the turning point (the wall on a bounce, else
+        ``y_new``); the step's path is ``y -> sweep_end -> y_new`` (see :func:`swept_span`).
     """
     y1 = y + v
     over, under = y1 > bound, y1 < -bound
@@ -226,11 +265,33 @@ def advance_obstacles(
     return y_new, v_new, sweep_end
 
 
+def swept_span(
+    boxes: np.ndarray, y: np.ndarray, y_new: np.ndarray, sweep_end: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """One straight lateral sweep covering an obstacle's whole path in a step, there and back.
+
+    The path is ``y -> sweep_end`` then, on a bounce, ``sweep_end -> y_new`` (back from the wall). Both legs
+    share the wall end, so their union is the single sweep from whichever of ``y`` and ``y_new`` lies
+    farther from the wall, to the wall; without a bounce (``y_new == sweep_end``) it is ``y -> y_new``.
+
+    :param boxes: obstacle boxes at ``y`` ``(..., M, 5)``.
+    :param y: lateral centres before the step ``(..., M)``.
+    :param y_new: lateral centres after the step ``(..., M)``.
+    :param sweep_end: turning point of the step ``(..., M)`` (from :func:`advance_obstacles`).
+    :return: ``(start_boxes, d)``: the boxes at the start of the sweep and its signed length.
+    """
+    far = np.where(np.abs(sweep_end - y_new) > np.abs(sweep_end - y), y_new, y)
+    start = np.array(boxes, dtype=np.float64, copy=True)
+    start[..., 1] += far - y
+    start[..., 3] += far - y
+    return start, sweep_end - far
+
+
 def obstacle_hits_drone(
     boxes: np.ndarray, moving: np.ndarray, y: np.ndarray, sweep_end: np.ndarray, radius: float,
-    px: np.ndarray | float, py: np.ndarray | float,
+    px: np.ndarray | float, py: np.ndarray | float, y_new: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Whether obstacles moving laterally from ``y`` to ``sweep_end`` touch a drone resting at (px, py).
+    """Whether obstacles moving laterally from ``y`` via ``sweep_end`` to ``y_new`` touch a drone at (px, py).
 
     Relative motion: the obstacle sweeping by ``d`` is the drone sweeping by ``-d`` past the obstacle at
     its start position, so the same swept test applies.
@@ -238,13 +299,14 @@ def obstacle_hits_drone(
     :param boxes: obstacle boxes at the start of the motion ``(M, 5)``.
     :param moving: mask of obstacles that move this step ``(M,)``.
     :param y: lateral centres before the move ``(M,)``.
-    :param sweep_end: end of the swept region ``(M,)``.
+    :param sweep_end: turning point of the motion ``(M,)`` (the wall on a bounce).
     :param radius: drone radius.
     :param px: drone x, scalar or ``(N, 1)`` for a batch of drone positions.
     :param py: drone y, like ``px``.
+    :param y_new: lateral centres after the move ``(M,)``; ``None``: no bounce (``sweep_end``).
     :return: bool array, ``()`` for a scalar position or ``(N,)`` for a batch: hit by any moving obstacle.
     """
-    d = sweep_end - y
+    boxes, d = swept_span(boxes, y, sweep_end if y_new is None else y_new, sweep_end)
     m = moving & (d != 0)
     if not m.any():
         return np.zeros(np.shape(px)[:-1], dtype=bool)

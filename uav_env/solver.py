@@ -10,7 +10,17 @@ import numpy as np
 
 from uav_env.collision import sweep_fraction
 from uav_env.defaults import DEFAULTS
-from uav_env.geometry import ACTION_MOVES, FORWARD, LEFT, RIGHT, Course, Layout, advance_obstacles, lateral_bounds
+from uav_env.geometry import (
+    ACTION_MOVES,
+    FORWARD,
+    LEFT,
+    RIGHT,
+    Course,
+    Layout,
+    advance_obstacles,
+    lateral_bounds,
+    swept_span,
+)
 
 
 @dataclass(frozen=True)
@@ -55,13 +65,14 @@ def _move_tables(course: Course, layout: Layout, horizon: int) -> tuple[np.ndarr
     dynamic = layout.dynamic.any()
     steps = horizon if dynamic else 1
     # Obstacle states for every step, with exactly the update rule of Flight.
-    ys, ends = [], []
+    ys, ends, news = [], [], []
     y, v = layout.centers[:, 1].copy(), layout.velocities.copy()
     bounds = lateral_bounds(course, layout.sizes)
     for _ in range(steps):
         y_new, v, end = advance_obstacles(y, v, bounds)
         ys.append(y)
         ends.append(end)
+        news.append(y_new)
         y = np.where(layout.dynamic, y_new, y)
     centers = np.repeat(layout.centers[None], steps, axis=0)
     centers[:, :, 1] = np.array(ys)
@@ -74,8 +85,10 @@ def _move_tables(course: Course, layout: Layout, horizon: int) -> tuple[np.ndarr
     safe = np.ones((steps, *shape), dtype=bool)
     if dynamic:
         m = layout.dynamic
-        d = (np.array(ends) - np.array(ys))[:, m]  # (T, Md) lateral sweep of each mover
-        frac = sweep_fraction(obs[:, None, m], course.drone_radius, px, py, 1, -d[:, None, :])
+        # The whole path of each mover, there and back on a bounce, exactly as in Flight.
+        start, d_all = swept_span(obs, np.array(ys), np.array(news), np.array(ends))
+        d = d_all[:, m]  # (T, Md) lateral sweep of each mover
+        frac = sweep_fraction(start[:, None, m], course.drone_radius, px, py, 1, -d[:, None, :])
         # Zero-length sweeps (d == 0) divide by zero inside sweep_fraction and come out as no hit
         # unless already overlapping, which a resting drone never is.
         hit = np.isfinite(frac) & (d[:, None, :] != 0)
