@@ -41,9 +41,9 @@ UAVObstacleAvoidanceSmall-v0: &uav_small
   # coverage but cost about 4x the attention tokens. LSTM 128 instead of 256: CPU budget.
   policy_kwargs: "dict(n_glimpses=4, glimpse_size=16, lstm_hidden_size=128, optimizer_kwargs=dict(amsgrad=True))"
   n_timesteps: 20000             # CPU budget: AG-DQN ~15 min on a 2-core CPU (probes: success still rising at 16-20k)
-  env_kwargs:                    # The CPU-sized task, the same for all four keys (docs/results/ceiling): 6 obstacles
-    n_obstacles: 6               # (always-forward 25%) and a 120-degree camera. At 10 obstacles and 90 degrees even
-    fov: 120                     # imitation of the layout solver stopped at 62-69% (what the camera lets a policy know)
+  env_kwargs:                    # The CPU-sized task, the same for all four keys (docs/results/ceiling): 4 obstacles
+    n_obstacles: 4               # (always-forward 41%) and a 120-degree camera, where imitation of the layout solver
+    fov: 120                     # reaches >= 95%; at 10 obstacles / 90 degrees it stopped at 62-69%, at 6 / 120 at 76-79%
   buffer_size: 32768             # Table 1
   batch_size: 16                 # CPU budget (Table 1: 32)
   gamma: 0.999                   # Table 1
