@@ -214,6 +214,18 @@ def test_truncated_episode_puts_final_obs_after_last_step():
     assert 2 not in buf.final_observations
 
 
+def test_timeouts_terminate_without_handle_timeout_termination():
+    """As SB3's ReplayBuffer(handle_timeout_termination=False): a time-out is a termination, no bootstrap."""
+    buf = make_buffer(sequence_length=5, handle_timeout_termination=False)
+    drv = Driver(buf, [[(3, True), (4, False)]])
+    drv.step(8)
+    s = gather(buf, [1])  # steps t = 1, 2 of episode 0, which timed out at t = 2
+    np.testing.assert_array_equal(s.mask[0].numpy(), [1, 1, 0, 0, 0])
+    np.testing.assert_array_equal(s.terminated[0].numpy(), [0, 1, 0, 0, 0])
+    assert not s.observations[0, 2:].any(), "no bootstrap observation after the time-out"
+    assert not buf.final_observations and not buf.truncated.any()
+
+
 def test_terminal_observation_of_terminated_episode_is_not_kept():
     buf = make_buffer()
     Driver(buf, [[(2, False)] * 5]).step(10)
@@ -376,6 +388,7 @@ def test_pickle_round_trip_and_device_reassign():
         ({"burn_in": -1}, "burn_in"),
         ({"sequence_length": 10, "burn_in": 10}, "buffer_size"),
         ({"optimize_memory_usage": True}, "optimize_memory_usage"),
+        ({"handle_timeout_termination": "no"}, "handle_timeout_termination"),
     ],
 )
 def test_bad_arguments(kwargs, name):

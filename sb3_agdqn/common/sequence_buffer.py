@@ -65,6 +65,9 @@ class SequenceReplayBuffer(BaseBuffer):
         trained parts (after the burn-in) tile the episode from step ``burn_in`` on.
     :param optimize_memory_usage: accepted because SB3's ``_setup_model`` passes it; ``True`` is refused
         (frames are stored once anyway)
+    :param handle_timeout_termination: as SB3's ``ReplayBuffer``: ``True`` (default) bootstraps at a time-limit
+        truncation (``infos[i]["TimeLimit.truncated"]``) from the final observation; ``False`` treats it as a
+        termination (no bootstrap), for tasks whose step budget is part of the task
     """
 
     observations: np.ndarray
@@ -88,6 +91,7 @@ class SequenceReplayBuffer(BaseBuffer):
         state_dtype: np.typing.DTypeLike = np.float32,
         episode_aligned: bool = False,
         optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
     ):
         if optimize_memory_usage:
             raise ValueError(
@@ -116,6 +120,9 @@ class SequenceReplayBuffer(BaseBuffer):
                 f"least n_envs * (burn_in + sequence_length + 1) = {n_envs * (self.seq_len_total + 1)} steps"
             )
         self.episode_aligned = bool(episode_aligned)
+        if not isinstance(handle_timeout_termination, (bool, np.bool_)):
+            raise ValueError(f"handle_timeout_termination must be a bool, got {handle_timeout_termination!r}")
+        self.handle_timeout_termination = bool(handle_timeout_termination)
         self.state_dtype = np.dtype(state_dtype)
         self.state_shapes = tuple(tuple(int(d) for d in shape) for shape in state_shapes)
 
@@ -236,6 +243,8 @@ class SequenceReplayBuffer(BaseBuffer):
         pos, n = self.pos, self.n_envs
         done = np.asarray(done, dtype=bool).reshape(n)
         truncated = done & np.array([bool(info.get("TimeLimit.truncated", False)) for info in infos], dtype=bool)
+        if not self.handle_timeout_termination:
+            truncated[:] = False  # a time-out is then an ordinary termination
         ep_step = self._episode_step.copy()
 
         # The slot is overwritten: drop its final observations (the side store only holds truncations).
@@ -408,6 +417,7 @@ class PrioritizedSequenceReplayBuffer(SequenceReplayBuffer):
         state_dtype: np.typing.DTypeLike = np.float32,
         episode_aligned: bool = False,
         optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
         alpha: float = 0.6,
         beta: float = 0.4,
         beta_increment: float = 1e-4,
@@ -442,6 +452,7 @@ class PrioritizedSequenceReplayBuffer(SequenceReplayBuffer):
             state_dtype=state_dtype,
             episode_aligned=episode_aligned,
             optimize_memory_usage=optimize_memory_usage,
+            handle_timeout_termination=handle_timeout_termination,
         )
         self.tree = SumTree(self.buffer_size * self.n_envs)
 
