@@ -71,6 +71,9 @@ class AGDQN(DQN):
     :param exploration_decay: ``"linear"`` (SB3's schedule over ``exploration_fraction`` of training) or
         ``"exponential"`` (the paper's: eps = final + (initial - final) * exp(-rate * episodes))
     :param exploration_decay_rate: the per-episode rate of the exponential decay (paper: 0.0005)
+    :param glimpse_diagnostics: AG-DQN only (issue 16): per training call, log the norm of the gradient that
+        reaches the glimpse locations through the sampler (``glimpse/grad_sampler``) and through the Gating
+        Mechanism (``glimpse/grad_gating``); off, it costs nothing
 
     The other arguments are those of :class:`stable_baselines3.DQN` (``buffer_size`` counts steps; the
     paper's Table 1 uses 32,768, gamma 0.999, batch 32 sequences, Adam with AMSGrad
@@ -110,6 +113,7 @@ class AGDQN(DQN):
         exploration_final_eps: float = 0.05,
         exploration_decay: str = "linear",
         exploration_decay_rate: float = 5e-4,
+        glimpse_diagnostics: bool = False,
         max_grad_norm: float = 10,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -179,6 +183,7 @@ class AGDQN(DQN):
         self.prioritized_replay = prioritized_replay
         self.exploration_decay = exploration_decay
         self.exploration_decay_rate = exploration_decay_rate
+        self.glimpse_diagnostics = glimpse_diagnostics
         # Recurrent state of the collecting policy, one row per env, and the state it acted from.
         self._collection_state: RecurrentState | None = None
         self._state_before_action: tuple[np.ndarray, ...] = ()
@@ -338,9 +343,26 @@ class AGDQN(DQN):
         return actions, next_state
 
     # --------------------------------------------------------------- training
+    def _update_learning_rate(self, optimizers: list[th.optim.Optimizer] | th.optim.Optimizer) -> None:
+        """SB3's schedule update sets every parameter group's lr; groups with an ``lr_multiplier`` keep it."""
+        super()._update_learning_rate(optimizers)
+        for optimizer in optimizers if isinstance(optimizers, list) else [optimizers]:
+            for group in optimizer.param_groups:
+                if "lr_multiplier" in group:
+                    group["lr"] = group["lr"] * group["lr_multiplier"]
+
+    def _glimpse_encoder(self) -> Any:
+        """The online network's encoder if it reports location gradients (AG-DQN), else ``None``."""
+        encoder = self.q_net.encoder
+        return encoder if hasattr(encoder, "gradient_diagnostics") else None
+
     def train(self, gradient_steps: int, batch_size: int = 32) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
+        encoder = self._glimpse_encoder() if getattr(self, "glimpse_diagnostics", False) else None
+        if encoder is not None:
+            encoder.track_location_grads = True
+            encoder.gradient_diagnostics()  # start from zero
         losses = []
         if self.replay_buffer.n_valid_starts() == 0:
             return  # no step has its next observation yet (possible with learning_starts=0)
@@ -362,6 +384,11 @@ class AGDQN(DQN):
         coverage = getattr(self.policy, "coverage", None)
         if coverage is not None:
             self.logger.record("train/glimpse_coverage", coverage)
+        if encoder is not None:
+            encoder.track_location_grads = False
+            for key, value in encoder.gradient_diagnostics().items():
+                # Root mean square over this call's gradient steps of each step's norm, before clipping.
+                self.logger.record(f"glimpse/{key}", value / math.sqrt(max(1, gradient_steps)))
 
     def _start_state(self, data: SequenceSamples) -> RecurrentState:
         batch = data.actions.shape[0]

@@ -21,7 +21,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Flatten
 from stable_baselines3.common.type_aliases import Schedule
 
 from sb3_agdqn.common.policies import RecurrentQPolicy
-from sb3_agdqn.nets.agdqn.encoder import GlimpseNetworkEncoder
+from sb3_agdqn.nets.agdqn.encoder import GlimpseNetworkEncoder, check_remedies
 from sb3_agdqn.nets.baselines.darqn import DARQNEncoder
 from sb3_agdqn.nets.baselines.drqn import FrameEncoder
 from sb3_agdqn.nets.core import RecurrentEncoder
@@ -127,8 +127,14 @@ class AGDQNPolicy(RecurrentQPolicy):
 
     :param n_glimpses: K, glimpses per step (Table 2: 4 to 96)
     :param glimpse_size: g, glimpse side in pixels (Table 2: 16 or 32)
-    :param glimpse_kwargs: further arguments of :class:`GlimpseNetworkEncoder` (layer sizes and the ablation
-        switches ``use_attention``, ``use_gating``, ``use_emission``, ``use_second_lstm``)
+    :param glimpse_kwargs: further arguments of :class:`GlimpseNetworkEncoder` (layer sizes, the ablation
+        switches ``use_attention``, ``use_gating``, ``use_emission``, ``use_second_lstm``, and the remedies'
+        settings ``gist_size``, ``gist_dim``, ``gist_to_gating``, ``retina_scales``)
+    :param remedies: issue 16's remedies, names from :data:`~sb3_agdqn.nets.agdqn.encoder.REMEDIES`
+        (``"detach"``, ``"gist"``, ``"centre"``, ``"retina"``); ``()``, the default, is the paper's network
+    :param emission_lr_multiplier: the Emission Network's learning rate is the schedule's times this (issue 16,
+        remedy e; 1.0, the paper, keeps a single optimizer parameter group); it survives SB3's schedule updates
+        (:meth:`sb3_agdqn.AGDQN._update_learning_rate`)
     :param kwargs: see :class:`RecurrentQPolicy`
     """
 
@@ -142,11 +148,21 @@ class AGDQNPolicy(RecurrentQPolicy):
         n_glimpses: int = 16,
         glimpse_size: int = 32,
         glimpse_kwargs: dict[str, Any] | None = None,
+        remedies: Sequence[str] = (),
+        emission_lr_multiplier: float = 1.0,
         **kwargs: Any,
     ) -> None:
         self.n_glimpses = n_glimpses
         self.glimpse_size = glimpse_size
         self.glimpse_kwargs = dict(glimpse_kwargs or {})
+        if "remedies" in self.glimpse_kwargs:
+            raise ValueError(
+                "pass `remedies` as a policy keyword (policy_kwargs=dict(remedies=[...])), not in glimpse_kwargs"
+            )
+        self.remedies = list(check_remedies(remedies))
+        if not isinstance(emission_lr_multiplier, (int, float)) or not emission_lr_multiplier > 0:
+            raise ValueError(f"`emission_lr_multiplier` must be a number > 0, got {emission_lr_multiplier!r}")
+        self.emission_lr_multiplier = float(emission_lr_multiplier)
         if kwargs.get("lstm_hidden_size", 1) < 1:
             raise ValueError("`lstm_hidden_size` must be >= 1 for AGDQNPolicy (its attention reads LSTM1's state)")
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
@@ -157,7 +173,28 @@ class AGDQNPolicy(RecurrentQPolicy):
             self.lstm_hidden_size,
             n_glimpses=self.n_glimpses,
             glimpse_size=self.glimpse_size,
+            remedies=self.remedies,
             **self.glimpse_kwargs,
+        )
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        if self.emission_lr_multiplier == 1.0:
+            return  # the paper: one parameter group, as in checkpoints saved before issue 16
+        emission = {id(p) for p in self.q_net.encoder.emission.parameters()}  # type: ignore[union-attr]
+        rest = [p for p in self.q_net.parameters() if id(p) not in emission]
+        lr = lr_schedule(1)
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            [
+                {"params": rest, "lr_multiplier": 1.0, "lr": lr},
+                {
+                    "params": list(self.q_net.encoder.emission.parameters()),  # type: ignore[union-attr]
+                    "lr_multiplier": self.emission_lr_multiplier,
+                    "lr": lr * self.emission_lr_multiplier,
+                },
+            ],
+            lr=lr,
+            **self.optimizer_kwargs,
         )
 
     @property
@@ -166,7 +203,13 @@ class AGDQNPolicy(RecurrentQPolicy):
         return self.q_net.encoder.coverage  # type: ignore[return-value]
 
     def _encoder_kwargs(self) -> dict[str, Any]:
-        return dict(n_glimpses=self.n_glimpses, glimpse_size=self.glimpse_size, glimpse_kwargs=self.glimpse_kwargs)
+        return dict(
+            n_glimpses=self.n_glimpses,
+            glimpse_size=self.glimpse_size,
+            glimpse_kwargs=self.glimpse_kwargs,
+            remedies=self.remedies,
+            emission_lr_multiplier=self.emission_lr_multiplier,
+        )
 
 
 POLICY_ALIASES: dict[str, type[RecurrentQPolicy]] = {

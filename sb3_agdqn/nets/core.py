@@ -124,8 +124,13 @@ class RecurrentEncoder(nn.Module):
         """The core input of :meth:`attend_and_report` alone."""
         return self.attend_and_report(encoded, state)[0]
 
-    def advance(self, state: RecurrentState) -> RecurrentState:
-        """The state after the core wrote this step's ``h, c`` into it: the encoder updates its own entries."""
+    def advance(self, state: RecurrentState, encoded: th.Tensor | None = None) -> RecurrentState:
+        """
+        The state after the core wrote this step's ``h, c`` into it: the encoder updates its own entries.
+
+        :param state: the state with this step's ``h, c``
+        :param encoded: this step's encoded frames ``(B, ...)`` (AG-DQN's gist remedy reads them); may be ``None``
+        """
         return state
 
     def describe(self) -> str | None:
@@ -254,7 +259,7 @@ class RecurrentQNetwork(nn.Module):
             for t in range(steps):
                 features = self.encoder.attend(encoded[:, t], new_state)
                 h, c = th.lstm_cell(features, (h, c), *weights)
-                new_state = self.encoder.advance(replace_state(new_state, h=h, c=c))
+                new_state = self.encoder.advance(replace_state(new_state, h=h, c=c), encoded[:, t])
                 outputs.append(h)
             core_out = th.stack(outputs, dim=1)
         return self.q_head(core_out.flatten(0, 1)).unflatten(0, (batch, steps)), new_state

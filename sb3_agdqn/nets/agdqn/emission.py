@@ -37,6 +37,8 @@ class EmissionNetwork(nn.Module):
         ``initial_locations(n_glimpses)`` (square image). Pass ``initial_locations(K, image_hw)`` for a
         non-square image.
     :param last_layer_scale: factor applied to the default initial weights of the last layer.
+    :param extent: ``(x_max, y_max)``, the Tanh output is multiplied by it (issue 16, remedy c: ``inside_extent``
+        keeps every glimpse box inside the image); ``(1, 1)``, the paper, lets a centre reach the image edge.
     """
 
     def __init__(
@@ -46,8 +48,13 @@ class EmissionNetwork(nn.Module):
         net_arch: Sequence[int] = (128,),
         init_locations: th.Tensor | None = None,
         last_layer_scale: float = 0.01,
+        extent: tuple[float, float] = (1.0, 1.0),
     ) -> None:
         super().__init__()
+        if not all(0.0 < e <= 1.0 for e in extent):
+            raise ValueError(f"extent must lie in (0, 1], got {extent!r}")
+        # Plain floats, not a buffer: the paper's default keeps the state_dict of older checkpoints.
+        self.extent = (float(extent[0]), float(extent[1]))
         if not isinstance(n_glimpses, int) or n_glimpses < 1:
             raise ValueError(f"n_glimpses must be an int >= 1, got {n_glimpses!r}")
         self.n_glimpses = n_glimpses
@@ -64,7 +71,8 @@ class EmissionNetwork(nn.Module):
         self.last = nn.Linear(prev, 2 * n_glimpses)
         with th.no_grad():
             self.last.weight.mul_(last_layer_scale)
-            self.last.bias.copy_(th.atanh(init_locations.clamp(-_INIT_CLAMP, _INIT_CLAMP)).reshape(-1))
+            unscaled = init_locations / th.tensor(self.extent)
+            self.last.bias.copy_(th.atanh(unscaled.clamp(-_INIT_CLAMP, _INIT_CLAMP)).reshape(-1))
         self.net = nn.Sequential(*layers, self.last, nn.Tanh())
 
     def forward(self, h2: th.Tensor) -> th.Tensor:
@@ -72,4 +80,7 @@ class EmissionNetwork(nn.Module):
         :param h2: ``(B, hidden_dim)`` output of the second LSTM.
         :return: ``(B, K, 2)`` locations ``(x, y)`` in ``[-1, 1]``.
         """
-        return self.net(h2).view(h2.shape[0], self.n_glimpses, 2)
+        locations = self.net(h2).view(h2.shape[0], self.n_glimpses, 2)
+        if self.extent != (1.0, 1.0):
+            locations = locations * locations.new_tensor(self.extent)
+        return locations

@@ -12,8 +12,16 @@ Per step t, with the state :class:`GlimpseState` ``(h, c, h2, c2, locations)`` =
     h1, c1   = LSTM1(g_t)                                     -> Q-Network, and attention at t+1
     h2, c2   = LSTM2(h1)
     L_{t+1}  = EmissionNetwork(h2)                            Tanh, in [-1, 1]^2
+
+Remedies of issue 16 (``remedies=(...)``; the default ``()`` is the paper's network exactly, see
+:data:`REMEDIES` and docs/architecture.md, "Remedies (issue 16)"):
+    "detach"  the Gating Mechanism reads ``L_t.detach()``: the locations get gradient only through the sampler
+    "gist"    L_{t+1} = EmissionNetwork([h2, Gist(image_t)]); ``gist_to_gating`` also feeds it to the gating
+    "centre"  the initial layout covers the image centre and every g x g box stays inside the image
+    "retina"  each glimpse is a stack of patches at ``retina_scales`` (1x and 2x), resampled to g x g
 """
 
+import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -25,7 +33,14 @@ from sb3_agdqn.nets.agdqn.attention import GlimpseAttention
 from sb3_agdqn.nets.agdqn.emission import EmissionNetwork
 from sb3_agdqn.nets.agdqn.extraction import ExtractionNetwork
 from sb3_agdqn.nets.agdqn.gating import GatingMechanism
-from sb3_agdqn.nets.agdqn.spatial_transformer import SpatialTransformer, glimpse_coverage, initial_locations
+from sb3_agdqn.nets.agdqn.gist import GistNetwork
+from sb3_agdqn.nets.agdqn.spatial_transformer import (
+    SpatialTransformer,
+    centred_initial_locations,
+    glimpse_coverage,
+    initial_locations,
+    inside_extent,
+)
 from sb3_agdqn.nets.core import (
     EncoderDiagnostics,
     RecurrentEncoder,
@@ -57,6 +72,53 @@ class GlimpseStateWithoutLSTM2(NamedTuple):
     locations: th.Tensor
 
 
+# The remedies of issue 16, by name (docs/architecture.md, "Remedies (issue 16)").
+REMEDIES = ("detach", "gist", "centre", "retina")
+
+
+def check_remedies(remedies: Sequence[str]) -> tuple[str, ...]:
+    """The remedy names as a tuple, or a ``ValueError`` naming an unknown one (a bare string is refused too)."""
+    if isinstance(remedies, str):
+        raise ValueError(f"`remedies` must be a list of names from {REMEDIES}, got the string {remedies!r}")
+    names = tuple(remedies)
+    unknown = [name for name in names if name not in REMEDIES]
+    if unknown:
+        raise ValueError(f"unknown remedy {unknown[0]!r} in `remedies`; choose from {REMEDIES}")
+    return names
+
+
+class LocationGradStats:
+    """
+    Squared norms of the gradient reaching the glimpse locations, summed over the steps and backward passes
+    since the last :meth:`take`, per path: ``sampler`` (bilinear sampling) and ``gating`` (the location stream).
+    """
+
+    def __init__(self) -> None:
+        self.sampler_sq = 0.0
+        self.gating_sq = 0.0
+
+    def hook(self, path: str) -> "_GradHook":
+        return _GradHook(self, path)
+
+    def take(self) -> dict[str, float]:
+        """``{"grad_sampler": norm, "grad_gating": norm}`` since the last call, then reset."""
+        out = {"grad_sampler": math.sqrt(self.sampler_sq), "grad_gating": math.sqrt(self.gating_sq)}
+        self.sampler_sq = self.gating_sq = 0.0
+        return out
+
+
+class _GradHook:
+    def __init__(self, stats: LocationGradStats, path: str) -> None:
+        self.stats, self.path = stats, path
+
+    def __call__(self, grad: th.Tensor) -> None:
+        value = float(grad.detach().pow(2).sum())
+        if self.path == "sampler":
+            self.stats.sampler_sq += value
+        else:
+            self.stats.gating_sq += value
+
+
 class GlimpseNetworkEncoder(RecurrentEncoder):
     """
     :param observation_space: channel-first image space (any size, aspect ratio and channel count)
@@ -78,6 +140,11 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
     :param use_gating: ablation switch: False removes the sigmoid gates
     :param use_emission: ablation switch: False keeps the glimpses at the fixed initial layout
     :param use_second_lstm: ablation switch: False feeds the Emission Network from LSTM1 directly
+    :param remedies: issue 16's remedies to switch on, names from :data:`REMEDIES`; ``()`` is the paper
+    :param gist_size: remedy "gist": side of the pooled frame the Gist Network reads (at most the image side)
+    :param gist_dim: remedy "gist": size of the gist vector
+    :param gist_to_gating: remedy "gist": also concatenate the gist to the context entering the gating
+    :param retina_scales: remedy "retina": patch side multipliers, each resampled to g x g
     """
 
     uses_hidden = True
@@ -102,7 +169,13 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         use_gating: bool = True,
         use_emission: bool = True,
         use_second_lstm: bool = True,
+        remedies: Sequence[str] = (),
+        gist_size: int = 16,
+        gist_dim: int = 64,
+        gist_to_gating: bool = False,
+        retina_scales: Sequence[int] = (1, 2),
     ) -> None:
+        remedies = check_remedies(remedies)
         if n_glimpses < 1:
             raise ValueError(f"`n_glimpses` must be >= 1, got {n_glimpses}")
         if glimpse_size < 1:
@@ -125,9 +198,19 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         self.coverage = glimpse_coverage(n_glimpses, glimpse_size, (height, width))
         self.use_emission = use_emission
         self.use_second_lstm = use_second_lstm
-        self.spatial_transformer = SpatialTransformer(glimpse_size)
+        self.remedies = remedies
+        self.detach_locations = "detach" in remedies
+        if gist_to_gating and "gist" not in remedies:
+            raise ValueError("`gist_to_gating=True` needs the remedy 'gist' in `remedies`")
+        self.gist = GistNetwork(n_channels, (height, width), gist_size, gist_dim) if "gist" in remedies else None
+        self.gist_to_gating = gist_to_gating
+        scales = tuple(int(s) for s in retina_scales) if "retina" in remedies else (1,)
+        self.spatial_transformer = SpatialTransformer(glimpse_size, scales=scales)
+        # Off by default (zero cost): AGDQN(glimpse_diagnostics=True) switches it on during training.
+        self.track_location_grads = False
+        self.location_grad_stats = LocationGradStats()
         self.extraction = ExtractionNetwork(
-            n_channels,
+            n_channels * len(scales),
             glimpse_size,
             features_dim=glimpse_features_dim,
             channels=tuple(extraction_channels),
@@ -136,15 +219,29 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         self.attention = GlimpseAttention(
             glimpse_features_dim, hidden_dim, embed_dim=attention_dim, n_heads=n_heads, use_attention=use_attention
         )
+        gist_in_gating = gist_dim if gist_to_gating else 0
         self.gating = GatingMechanism(
-            attention_dim, n_glimpses, hidden_dim=gating_hidden_dim, out_dim=features_dim, use_gating=use_gating
+            attention_dim + gist_in_gating,
+            n_glimpses,
+            hidden_dim=gating_hidden_dim,
+            out_dim=features_dim,
+            use_gating=use_gating,
         )
-        self.register_buffer("init_locations", initial_locations(n_glimpses, (height, width)).float())
+        if "centre" in remedies:
+            extent = inside_extent(glimpse_size, (height, width))
+            layout = centred_initial_locations(n_glimpses, (height, width), extent)
+        else:
+            extent, layout = (1.0, 1.0), initial_locations(n_glimpses, (height, width))
+        self.register_buffer("init_locations", layout.float())
         self.second_lstm = nn.LSTMCell(hidden_dim, second_lstm_size) if use_second_lstm else None
         self.second_lstm_size = second_lstm_size
-        emission_input = second_lstm_size if use_second_lstm else hidden_dim
+        emission_input = (second_lstm_size if use_second_lstm else hidden_dim) + (gist_dim if self.gist else 0)
         self.emission = EmissionNetwork(
-            emission_input, n_glimpses, net_arch=tuple(emission_net_arch), init_locations=self.init_locations
+            emission_input,
+            n_glimpses,
+            net_arch=tuple(emission_net_arch),
+            init_locations=self.init_locations,
+            extent=extent,
         )
         self.state_type = GlimpseState if use_second_lstm else GlimpseStateWithoutLSTM2
 
@@ -167,13 +264,23 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         assert state is not None, "the Attention Mechanism needs LSTM1's previous hidden state"
         locations = state_field(state, "locations")
         batch = encoded.shape[0]
-        glimpses = self.spatial_transformer(encoded, locations)  # (B, K, C, g, g)
+        for_sampler, for_gating = locations, locations.detach() if self.detach_locations else locations
+        if self.track_location_grads and locations.requires_grad:
+            # Two views of the same tensor, so each path's gradient is seen on its own.
+            for_sampler = locations.view_as(locations)
+            for_sampler.register_hook(self.location_grad_stats.hook("sampler"))
+            if not self.detach_locations:
+                for_gating = locations.view_as(locations)
+                for_gating.register_hook(self.location_grad_stats.hook("gating"))
+        glimpses = self.spatial_transformer(encoded, for_sampler)  # (B, K, C, g, g)
         # channels_last: on CPU, max-pool over NCHW maps is ~10x slower than over NHWC ones (it dominated
         # the step); the convolutions keep the layout and Flatten still reads in (C, h, w) order.
         glimpses = glimpses.flatten(0, 1).contiguous(memory_format=th.channels_last)
         features = self.extraction(glimpses).unflatten(0, (batch, self.n_glimpses))
         context, weights = self.attention(features, state_field(state, "h"))
-        g_t, gates = self.gating.gated(context, locations)
+        if self.gist is not None and self.gist_to_gating:
+            context = th.cat([context, self.gist(encoded)], dim=-1)
+        g_t, gates = self.gating.gated(context, for_gating)
         report = EncoderDiagnostics(
             locations=locations.detach(),
             attention_weights=weights.detach(),
@@ -182,15 +289,29 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         )
         return g_t, report
 
-    def advance(self, state: RecurrentState) -> RecurrentState:
+    def advance(self, state: RecurrentState, encoded: th.Tensor | None = None) -> RecurrentState:
         h = state_field(state, "h")
         if self.second_lstm is None:
             emission_input, lstm2 = h, {}
         else:
             h2, c2 = self.second_lstm(h, (state_field(state, "h2"), state_field(state, "c2")))
             emission_input, lstm2 = h2, {"h2": h2, "c2": c2}
-        locations = self.emission(emission_input) if self.use_emission else state_field(state, "locations")
-        return replace_state(state, **lstm2, locations=locations)
+        if not self.use_emission:
+            return replace_state(state, **lstm2, locations=state_field(state, "locations"))
+        if self.gist is not None:
+            # The paper's timing kept: L_{t+1} comes from step t's h2 and the gist of frame t, the newest frame.
+            if encoded is None:
+                raise ValueError("the remedy 'gist' needs this step's frames in `advance(state, encoded)`")
+            emission_input = th.cat([emission_input, self.gist(encoded)], dim=-1)
+        return replace_state(state, **lstm2, locations=self.emission(emission_input))
+
+    def gradient_diagnostics(self) -> dict[str, float]:
+        """
+        Norms of the gradient that reached the glimpse locations through the sampler and through the gating,
+        over the backward passes since the last call (``track_location_grads`` must be on); then reset.
+        """
+        return self.location_grad_stats.take()
 
     def describe(self) -> str:
-        return f"AG-DQN: {self.n_glimpses} glimpses of {self.glimpse_size} px"
+        extra = f", remedies {'+'.join(self.remedies)}" if self.remedies else ""
+        return f"AG-DQN: {self.n_glimpses} glimpses of {self.glimpse_size} px{extra}"

@@ -67,21 +67,33 @@ class SpatialTransformer(nn.Module):
     ``p - g/2 + 1/2, ..., p + g/2 - 1/2`` one pixel apart, so a glimpse aligned with the pixel grid reproduces
     the patch exactly and a misaligned one is bilinearly interpolated.
 
+    Retina (issue 16, remedy d): with ``scales=(1, 2)`` each glimpse is cut once per scale ``s``, a patch of
+    ``s g x s g`` pixels resampled to ``g x g`` (grid points ``s`` pixels apart), and the scales are stacked on
+    the channel axis: ``(B, K, S * C, g_h, g_w)``. For a pixel-aligned glimpse the 2x grid points fall on pixel
+    corners, so bilinear sampling averages each 2x2 block (an exact area downsampling). All scales of all
+    glimpses are still one ``grid_sample`` call.
+
     :param glimpse_size: glimpse side ``g`` in pixels, or an ``(g_h, g_w)`` pair.
+    :param scales: patch side multipliers of the retina; ``(1,)`` (the paper) cuts one ``g x g`` patch.
     """
 
-    def __init__(self, glimpse_size: int | tuple[int, int]) -> None:
+    def __init__(self, glimpse_size: int | tuple[int, int], scales: tuple[int, ...] = (1,)) -> None:
         super().__init__()
         self.glimpse_hw = _as_hw(glimpse_size, "glimpse_size")
+        if not scales or any(not isinstance(s, int) or s < 1 for s in scales):
+            raise ValueError(f"`retina_scales` must be ints >= 1, got {scales!r}")
+        self.scales = tuple(scales)
 
     def extra_repr(self) -> str:
-        return f"glimpse_size={self.glimpse_hw}"
+        extra = "" if self.scales == (1,) else f", scales={self.scales}"
+        return f"glimpse_size={self.glimpse_hw}{extra}"
 
     def forward(self, images: th.Tensor, locations: th.Tensor) -> th.Tensor:
         """
         :param images: ``(B, C, H, W)`` floating-point images.
         :param locations: ``(B, K, 2)`` glimpse centres ``(x, y)`` in ``[-1, 1]``.
-        :return: ``(B, K, C, g_h, g_w)`` glimpses.
+        :return: ``(B, K, C, g_h, g_w)`` glimpses (``(B, K, S * C, g_h, g_w)`` with ``S`` retina scales,
+            scale-major on the channel axis).
         """
         if images.dim() != 4:
             raise ValueError(f"images must be (B, C, H, W), got shape {tuple(images.shape)}")
@@ -95,14 +107,25 @@ class SpatialTransformer(nn.Module):
             raise ValueError(f"glimpse_size {self.glimpse_hw} is larger than the image ({h}x{w})")
         k = locations.shape[1]
         locations = locations.to(images.dtype)
-        theta = glimpse_theta(locations, (gh, gw), (h, w)).view(b * k, 2, 3)
+        theta = glimpse_theta(locations, (gh, gw), (h, w))
+        n_scales = len(self.scales)
+        if n_scales > 1:
+            # (B, S*K, 2, 3): the same centres, the patch side times s.
+            factors = theta.new_tensor(self.scales).view(1, n_scales, 1, 1, 1)
+            scaled = theta.unsqueeze(1).repeat(1, n_scales, 1, 1, 1)
+            scaled = th.cat([scaled[..., :2] * factors, scaled[..., 2:]], dim=-1)
+            theta = scaled.flatten(1, 2)
+        n = k * n_scales
         # Affine grid generator: one (g_h, g_w) grid per glimpse; the channel count of `size` is unused.
-        grid = F.affine_grid(theta, [b * k, 1, gh, gw], align_corners=False)
+        grid = F.affine_grid(theta.reshape(b * n, 2, 3), [b * n, 1, gh, gw], align_corners=False)
         # Stack the K grids along the height axis -> a single sampling pass over the un-copied image.
-        grid = grid.view(b, k * gh, gw, 2)
+        grid = grid.view(b, n * gh, gw, 2)
         sampled = F.grid_sample(images, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-        # (B, C, K*g_h, g_w) -> (B, K, C, g_h, g_w)
-        return sampled.view(b, c, k, gh, gw).transpose(1, 2)
+        if n_scales == 1:
+            # (B, C, K*g_h, g_w) -> (B, K, C, g_h, g_w)
+            return sampled.view(b, c, k, gh, gw).transpose(1, 2)
+        # (B, C, S*K*g_h, g_w) -> (B, K, S, C, g_h, g_w) -> (B, K, S*C, g_h, g_w)
+        return sampled.view(b, c, n_scales, k, gh, gw).permute(0, 3, 2, 1, 4, 5).reshape(b, k, n_scales * c, gh, gw)
 
 
 def _axis_centres(n: int) -> list[float]:
@@ -146,6 +169,42 @@ def initial_locations(n_glimpses: int, image_hw: tuple[int, int] | None = None) 
         mids = [(x, y) for y in _axis_midpoints(rows) for x in _axis_midpoints(cols)]
         points += [mids[(2 * j + 1) * len(mids) // (2 * n_extra)] for j in range(n_extra)]
     return th.tensor(points, dtype=th.float32)
+
+
+def inside_extent(glimpse_size: int | tuple[int, int], image_hw: tuple[int, int]) -> tuple[float, float]:
+    """
+    The largest ``|x|``, ``|y|`` of a glimpse centre whose whole ``g x g`` box lies inside the image,
+    ``(1 - g_w / W, 1 - g_h / H)`` (issue 16, remedy c).
+
+    :param glimpse_size: glimpse side ``g`` or ``(g_h, g_w)``.
+    :param image_hw: image ``(H, W)``.
+    """
+    gh, gw = _as_hw(glimpse_size, "glimpse_size")
+    h, w = _as_hw(image_hw, "image_hw")
+    return 1.0 - gw / w, 1.0 - gh / h
+
+
+def centred_initial_locations(
+    n_glimpses: int, image_hw: tuple[int, int] | None = None, extent: tuple[float, float] = (1.0, 1.0)
+) -> th.Tensor:
+    """
+    :func:`initial_locations` with the image centre covered and every box inside the image (issue 16, remedy c).
+
+    The glimpse of the usual layout nearest the centre (the first in row-major order on a tie) moves onto
+    ``(0, 0)``, the flight direction, which the usual grid misses for an even number of rows and columns;
+    then the centres are clamped to ``[-extent, extent]`` (see :func:`inside_extent`) so no box reaches past an
+    edge (the default layouts of Table 2's settings are inside already; only large glimpses move).
+
+    :param n_glimpses: number of glimpses ``K >= 1``.
+    :param image_hw: image ``(H, W)``; ``None`` means square.
+    :param extent: the largest ``|x|``, ``|y|`` a centre may have.
+    :return: ``(K, 2)`` float32 centres.
+    """
+    bound = th.tensor(extent, dtype=th.float32)
+    layout = th.maximum(th.minimum(initial_locations(n_glimpses, image_hw), bound), -bound)
+    nearest = int(layout.norm(dim=1).argmin())
+    layout[nearest] = 0.0
+    return layout
 
 
 def glimpse_coverage(n_glimpses: int, glimpse_size: int | tuple[int, int], image_hw: tuple[int, int] | int) -> float:
