@@ -136,6 +136,31 @@ def test_studies_build_their_specs():
     assert small_kwargs["glimpse_size"] == round(base_kwargs["glimpse_size"] * 36 / base_size)
 
 
+def test_remedies_and_ablations_studies_select_their_switches():
+    from gymnasium import spaces
+
+    from sb3_agdqn import AGDQNPolicy
+
+    remedies = {s.name: s for s in build_specs("remedies", seeds=[0])}
+    assert list(remedies) == ["agdqn", "detach", "gist", "centre", "retina", "emission_lr", "all"]
+    assert all(spec.hyperparams["glimpse_diagnostics"] is True for spec in remedies.values())
+    kwargs = {name: spec.hyperparams["policy_kwargs"] for name, spec in remedies.items()}
+    assert "remedies" not in kwargs["agdqn"] and "emission_lr_multiplier" not in kwargs["agdqn"]
+    for name in ("detach", "gist", "centre", "retina"):
+        assert kwargs[name]["remedies"] == [name]
+    assert kwargs["emission_lr"]["emission_lr_multiplier"] == 10.0
+    assert kwargs["all"]["remedies"] == ["detach", "gist", "centre", "retina"]
+    assert kwargs["all"]["n_glimpses"] == kwargs["agdqn"]["n_glimpses"]  # merged into the config's kwargs
+    ablations = {s.name: s for s in build_specs("ablations", seeds=[0])}
+    switches = {name: spec.hyperparams["policy_kwargs"].get("glimpse_kwargs", {}) for name, spec in ablations.items()}
+    assert switches == {"agdqn": {}, "no_attention": {"use_attention": False}, "no_gating": {"use_gating": False},
+                        "no_emission": {"use_emission": False}, "no_lstm2": {"use_second_lstm": False}}
+    # Every entry builds on the study's image (64 px).
+    space = spaces.Box(0, 255, (3, 64, 64), np.uint8)
+    for spec in [*remedies.values(), *ablations.values()]:
+        AGDQNPolicy(space, spaces.Discrete(3), lambda _: 1e-4, **spec.hyperparams["policy_kwargs"])
+
+
 def test_every_run_of_a_study_flies_the_same_env(tmp_path):
     specs = build_specs("comparison", seeds=[0])
     envs = {spec.name: spec.env_kwargs for spec in specs}
@@ -162,7 +187,7 @@ def test_report_refuses_runs_on_different_envs(tmp_path):
 
 
 def test_bad_arguments_give_clear_errors(capsys, tmp_path):
-    studies = "comparison, glimpses, recipe, crosscheck, extensions"
+    studies = "comparison, glimpses, remedies, ablations, recipe, crosscheck, extensions"
     with pytest.raises(StudyError, match=f"unknown study 'nope'; choose one of {studies}"):
         build_specs("nope")
     with pytest.raises(StudyError, match=r"unknown algorithm\(s\) \['ppo'\] .*choose from agdqn, darqn"):

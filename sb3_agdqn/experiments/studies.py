@@ -14,6 +14,11 @@ only the RecurrentPPO peer, which has no YAML, uses :data:`FALLBACK_CONFIGS` (``
 - ``glimpses`` (Table 2, Figs. 6-8, 10): AG-DQN with the six glimpse settings scaled to the image, keeping
   the coverages 8 / 32 / 48 % (:func:`glimpse_settings`).
 - ``extensions`` (Fig. 9): AG-DQN alone, with dueling, PER, noisy nets, C51, each alone, and all together.
+- ``remedies`` (issue 16, beyond the paper): AG-DQN as in the paper and with each remedy for glimpses that do not
+  look at the scene, alone (``detach``, ``gist``, ``centre``, ``retina``, ``emission_lr``), and all together; every
+  entry logs the location gradients per path (``glimpse_diagnostics``).
+- ``ablations`` (the paper's future work): AG-DQN with one component off in turn: attention, gating, emission
+  (fixed glimpses), second LSTM.
 - ``recipe``: the shared levers of recurrent DQN at small budgets, each alone on DRQN (the fastest recurrent key):
   whole episodes replayed from their true initial state (instead of stored-state windows), 3-step returns, four
   times the replay ratio, Polyak target averaging, a larger batch.
@@ -78,6 +83,19 @@ WHOLE_EPISODES: dict[str, Any] = dict(sequence_length=20, burn_in=0, start_state
 # SB3's DQN has only the linear epsilon schedule and plain (non-double) targets: our side takes the same.
 CROSSCHECK_OVERRIDES: dict[str, Any] = dict(double_q=False, exploration_decay="linear", exploration_fraction=0.3)
 C51_KWARGS = dict(n_atoms=51, v_min=-40.0, v_max=40.0)  # UAV returns lie in about [-39, 32]
+# Issue 16: the Emission Network's learning rate multiplier of the `emission_lr` remedy (a first guess: the
+# locations barely moved in 5,000 updates at 1x).
+EMISSION_LR_MULTIPLIER = 10.0
+ALL_REMEDIES: dict[str, Any] = dict(remedies=["detach", "gist", "centre", "retina"],
+                                    emission_lr_multiplier=EMISSION_LR_MULTIPLIER)
+
+
+def _remedy(name: str, label: str, **policy_kwargs: Any) -> "StudyEntry":
+    return StudyEntry(name, label, "agdqn", overrides={"glimpse_diagnostics": True, "policy_kwargs": policy_kwargs})
+
+
+def _ablation(name: str, label: str, switch: str) -> "StudyEntry":
+    return StudyEntry(name, label, "agdqn", overrides={"policy_kwargs": {"glimpse_kwargs": {switch: False}}})
 
 
 @dataclass(frozen=True)
@@ -115,6 +133,23 @@ STUDIES: dict[str, list[StudyEntry]] = {
         StudyEntry("ppo_lstm", "RecurrentPPO (sb3-contrib)", "ppo_lstm", algo_class="RecurrentPPO"),
     ],
     "glimpses": _glimpse_entries(),
+    "remedies": [
+        _remedy("agdqn", "AG-DQN (paper)"),
+        _remedy("detach", "AG-DQN, locations detached outside the sampler", remedies=["detach"]),
+        _remedy("gist", "AG-DQN, gist of the frame to the emission", remedies=["gist"]),
+        _remedy("centre", "AG-DQN, centre in the layout, boxes inside", remedies=["centre"]),
+        _remedy("retina", "AG-DQN, 1x + 2x retina", remedies=["retina"]),
+        _remedy("emission_lr", f"AG-DQN, emission lr x{EMISSION_LR_MULTIPLIER:g}",
+                emission_lr_multiplier=EMISSION_LR_MULTIPLIER),
+        _remedy("all", "AG-DQN, all five remedies", **ALL_REMEDIES),
+    ],
+    "ablations": [
+        StudyEntry("agdqn", "AG-DQN", "agdqn"),
+        _ablation("no_attention", "AG-DQN without attention", "use_attention"),
+        _ablation("no_gating", "AG-DQN without gating", "use_gating"),
+        _ablation("no_emission", "AG-DQN without emission (fixed glimpses)", "use_emission"),
+        _ablation("no_lstm2", "AG-DQN without the second LSTM", "use_second_lstm"),
+    ],
     "recipe": [
         StudyEntry("drqn", "DRQN (zoo config)", "drqn"),
         StudyEntry("episodes", "DRQN, whole episodes from the true start", "drqn", overrides=WHOLE_EPISODES),
