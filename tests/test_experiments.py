@@ -312,9 +312,11 @@ def test_glimpse_usage_of_fixed_and_moving_glimpses(use_emission):
     assert usage is not None
     if not use_emission:
         # Fixed on the initial 2x2 grid (centres at +-0.5): 16-px glimpses on 64 px miss the centre, stay inside.
-        assert usage == dict(centre_seen=0.0, padding=0.0, spread_px=0.0, moved_px=0.0)
+        fixed = {key: usage[key] for key in ("centre_seen", "padding", "spread_px", "moved_px")}
+        assert fixed == dict(centre_seen=0.0, padding=0.0, spread_px=0.0, moved_px=0.0)
     else:
         assert usage["moved_px"] > 0 and 0 <= usage["padding"] < 1 and 0 <= usage["centre_seen"] <= 1
+    assert 0 <= usage["covers_obstacle_ahead"] <= 1 and 0 < usage["obstacle_ahead"] <= 1
     drqn = AGDQN("DRQNPolicy", make_train_env("UAVObstacleAvoidanceSmall-v0", env_kwargs, 1, 0), buffer_size=100)
     assert glimpse_usage(drqn, make_eval_env("UAVObstacleAvoidanceSmall-v0", env_kwargs, 0), 1) is None
 

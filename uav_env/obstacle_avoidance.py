@@ -19,6 +19,7 @@ from uav_env.flight import Flight
 from uav_env.geometry import DEFAULT_KIND_WEIGHTS, FORWARD, KINDS, SPLIT_SIZE, SPLITS, Course, Layout
 from uav_env.layouts import Difficulty, generate_layout, layout_seed
 from uav_env.solver import Solution, solve
+from uav_env.view import first_obstacle_ahead, front_face_region
 
 P = ParamSpec("P")
 MIN_IMAGE_SIZE = 16
@@ -193,6 +194,8 @@ class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
                       camera_back=_float("camera_back", cfg["camera_back"], 0.0, 3.0),
                       camera_pitch=_float("camera_pitch", cfg["camera_pitch"], 0.0, 80.0))
         self.scene = Scene(self.course, self.image_size, fov_deg=fov, **camera)
+        self.fov = fov
+        self.camera_settings = (camera["camera_height"], camera["camera_back"], camera["camera_pitch"])
         self.layout: Layout | None = None
         self.layout_index: int | None = None
         self._flight: Flight | None = None
@@ -305,6 +308,33 @@ class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
         noise = self.np_random.standard_normal(frame.shape, dtype=np.float32) * np.float32(s * 255.0)
         noisy = frame.astype(np.float32) * np.float32(gain) + noise
         return np.clip(noisy, 0, 255).astype(np.uint8)
+
+    def obstacle_ahead_region(self, at_start: bool = False) -> tuple[float, float, float, float] | None:
+        """
+        Where the camera shows the obstacle a forward flight would hit (:mod:`uav_env.view`): its front face at the
+        drone's altitude band as ``(u0, v0, u1, v1)`` in the glimpses' ``[-1, 1]`` image coordinates, for the frame
+        the agent sees now; ``None`` when flying forward reaches the end wall without touching an obstacle.
+
+        :param at_start: for the episode's first frame (the layout's start) instead of the current one
+        :raises ValueError: for a camera other than the default one (``camera_height``, ``camera_back`` and
+            ``camera_pitch`` all 0), whose image the geometry does not model
+        """
+        if self.camera_settings != (0.0, 0.0, 0.0):
+            raise ValueError(
+                "obstacle_ahead_region models the default camera only (camera_height=0, camera_back=0, "
+                f"camera_pitch=0); this env has {self.camera_settings}"
+            )
+        if self._flight is None or self.layout is None:
+            raise RuntimeError("call reset() first")
+        if at_start:
+            (x, y), boxes = self.layout.start, self.layout.boxes()
+        else:
+            x, y = float(self._flight.position[0]), float(self._flight.position[1])
+            boxes = self.layout.boxes(self._flight.centers)
+        first = first_obstacle_ahead(self.course, boxes, float(x), float(y))
+        if first is None:
+            return None
+        return front_face_region(self.course, boxes[first], float(x), float(y), self.image_size, self.fov)
 
     def _info(self) -> dict[str, Any]:
         f = self._flight

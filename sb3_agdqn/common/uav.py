@@ -28,6 +28,7 @@ __all__ = [
     "INFO_COLLISION",
     "INFO_FLIGHT_DISTANCE",
     "INFO_SUCCESS",
+    "OBSTACLE_AHEAD_METHOD",
     "SPLITS",
     "AlwaysForwardPolicy",
     "action_names",
@@ -38,6 +39,8 @@ __all__ = [
 ]
 
 FORWARD_ACTION = FORWARD
+# The UAV env's method giving the image region of the obstacle a forward flight would hit (uav_env.view).
+OBSTACLE_AHEAD_METHOD = "obstacle_ahead_region"
 # How an episode ended, from its last info and action; "unknown" for envs other than the UAV env.
 EPISODE_OUTCOMES = ("success", "forward_into_obstacle", "sideways_into_obstacle", "into_wall", "time_out")
 

@@ -18,13 +18,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_agdqn.agdqn.agdqn import AGDQN
 from sb3_agdqn.common.callbacks import EPISODE_OUTCOMES, AlwaysForwardPolicy, evaluate_episodes
+from sb3_agdqn.common.glimpse_usage import glimpse_usage
 from sb3_agdqn.experiments.envs import make_eval_env
 from sb3_agdqn.experiments.report import ReportError, load_runs, study_env
 from sb3_agdqn.experiments.runs import algorithm_class, atomic_write_text, write_json
@@ -52,56 +51,6 @@ def load_for_evaluation(algo_class: str, path: Path) -> BaseAlgorithm:
     elif issubclass(cls, OffPolicyAlgorithm):
         kwargs["buffer_size"] = 1
     return cls.load(path, device="cpu", **kwargs)
-
-
-def glimpse_usage(model: AGDQN, env: VecEnv, n_episodes: int) -> dict[str, float] | None:
-    """
-    Where a trained AG-DQN's glimpses look, over ``n_episodes`` greedy episodes (``None`` without glimpses).
-
-    :param model: the trained model
-    :param env: a one-env evaluation VecEnv
-    :param n_episodes: episodes
-    :return: ``centre_seen`` (share of steps with the image centre, the flight direction, inside a glimpse),
-        ``padding`` (mean share of a glimpse outside the image: zero padding), ``spread_px`` (std of a
-        glimpse's position across episodes at the same step, mean over steps, glimpses and axes, in pixels:
-        ~0 means the placement ignores the images) and ``moved_px`` (mean distance a glimpse moves per step)
-    """
-    policy = model.policy
-    if "locations" not in policy.state_names:
-        return None
-    height, width = policy.observation_space.shape[-2:]  # type: ignore[index]  # channel-first images
-    blank = th.zeros((1, *policy.observation_space.shape), dtype=th.uint8)  # type: ignore[misc]
-    seen = policy.q_net.diagnostics(blank, policy.initial_state(1))  # the initial layout and the glimpse size
-    assert seen.glimpse_size is not None and seen.locations is not None
-    initial = seen.locations[0].cpu().numpy()
-    half = np.array([seen.glimpse_size / width, seen.glimpse_size / height])  # in [-1, 1] units
-    pixels = np.array([width, height]) / 2  # [-1, 1] units -> pixels
-    per_step: dict[int, list[np.ndarray]] = {}
-    centre: list[bool] = []
-    padding: list[float] = []
-    moved: list[float] = []
-    t = 0
-
-    def look(step: dict[str, Any]) -> None:
-        nonlocal t
-        if step["episode_starts"][0]:
-            t = 0
-        # The glimpse centres this step cut (the initial layout at an episode start) and the next step's.
-        used = initial if step["episode_starts"][0] else policy.state_entry(step["previous_state"], "locations")[0]
-        centre.append(bool(np.any(np.all(np.abs(used) <= half, axis=1))))
-        inside = np.clip(np.minimum(used + half, 1) - np.maximum(used - half, -1), 0, None) / (2 * half)
-        padding.append(float(1 - inside.prod(axis=1).mean()))
-        per_step.setdefault(t, []).append(used)
-        if not step["dones"][0]:
-            new = policy.state_entry(step["state"], "locations")[0]
-            moved.append(float(np.linalg.norm((new - used) * pixels, axis=1).mean()))
-        t += 1
-
-    evaluate_episodes(model, env, n_episodes, deterministic=True, step_callback=look)
-    spreads = [np.stack(locs).std(axis=0) * pixels for locs in per_step.values() if len(locs) > 1]
-    nan = float("nan")
-    return dict(centre_seen=float(np.mean(centre)), padding=float(np.mean(padding)),
-                spread_px=float(np.mean(spreads)) if spreads else nan, moved_px=float(np.mean(moved)) if moved else nan)
 
 
 def outcome_counts(outcomes: np.ndarray) -> dict[str, int]:
@@ -161,8 +110,13 @@ def study_failures(out_dir: Path, n_episodes: int = 100, runs_root: Path | None 
     return result
 
 
+def _share(value: float) -> str:
+    return "-" if not np.isfinite(value) else f"{value:.0%}"
+
+
 def failures_markdown(result: dict[str, Any]) -> str:
     """The ``failures.md`` table: share of episodes per outcome, mean over seeds."""
+    nan = float("nan")
     header = "| Algorithm | seeds | " + " | ".join(OUTCOME_LABELS[name] for name in EPISODE_OUTCOMES) + " |"
     lines = [
         "# How the agents fail",
@@ -188,13 +142,17 @@ def failures_markdown(result: dict[str, Any]) -> str:
             "Over the same episodes: *centre seen*, share of steps with the image centre (the flight direction) "
             "inside a glimpse; *padding*, mean share of a glimpse outside the image; *spread*, std of a glimpse's "
             "position across episodes at the same step (pixels; near 0 means the placement ignores the images); "
-            "*moved*, mean distance a glimpse moves per step (pixels).",
+            "*moved*, mean distance a glimpse moves per step (pixels); *covers ahead*, share of the steps with an "
+            "obstacle ahead (the first one a forward flight would hit) on which a glimpse box overlaps its front "
+            "face at flight altitude (- where the env cannot tell: another camera than the default); *ahead*, share "
+            "of steps with such an obstacle.",
             "",
-            "| run | success | centre seen | padding | spread (px) | moved (px) |",
-            "|---|---|---|---|---|---|",
+            "| run | success | centre seen | padding | spread (px) | moved (px) | covers ahead | ahead |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for run, usage in result["glimpses"].items():
             success = result["runs"][run]["success"] / result["episodes"]
+            covers, ahead = usage.get("covers_obstacle_ahead", nan), usage.get("obstacle_ahead", nan)
             lines.append(f"| {run} | {success:.0%} | {usage['centre_seen']:.0%} | {usage['padding']:.0%} | "
-                         f"{usage['spread_px']:.1f} | {usage['moved_px']:.1f} |")
+                         f"{usage['spread_px']:.1f} | {usage['moved_px']:.1f} | {_share(covers)} | {_share(ahead)} |")
     return "\n".join(lines) + "\n"

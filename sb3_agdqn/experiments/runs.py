@@ -42,6 +42,7 @@ from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_agdqn.common.evaluation import episode_means, evaluate_episodes
+from sb3_agdqn.common.glimpse_usage import GlimpseUsageRecorder, record_glimpse_usage
 from sb3_agdqn.experiments.envs import make_eval_env, make_train_env, restart_eval_env
 
 ALGORITHM_CLASSES: dict[str, str] = {
@@ -299,7 +300,14 @@ class _Run:
         start = time.perf_counter()
         train_wall_s, wall_s = self.clocks()
         restart_eval_env(self.eval_env)
-        episodes = evaluate_episodes(model, self.eval_env, self.spec.eval_episodes, deterministic=True)
+        # AG-DQN with glimpse_diagnostics: where the glimpses looked on these very episodes, to TensorBoard.
+        watch = self.spec.hyperparams.get("glimpse_diagnostics") and "locations" in getattr(
+            model.policy, "state_names", ())
+        recorder = GlimpseUsageRecorder(model, self.eval_env) if watch else None
+        episodes = evaluate_episodes(model, self.eval_env, self.spec.eval_episodes, deterministic=True,
+                                     step_callback=recorder)
+        if recorder is not None:
+            record_glimpse_usage(model.logger, recorder.summary())
         t = model.num_timesteps
         freq = self.spec.eval_freq
         # The scheduled step this evaluation stands for (curves of all seeds align on it); an evaluation off

@@ -1,0 +1,142 @@
+"""
+Where AG-DQN's glimpses look, measured over greedy episodes (issue 16): the failure analysis and the experiments'
+evaluations read it, and it goes to TensorBoard as ``glimpse/*``.
+
+:class:`GlimpseUsageRecorder` is a ``step_callback`` of :func:`~sb3_agdqn.common.evaluation.evaluate_episodes`,
+so the usage comes from the very episodes an evaluation flies; :func:`glimpse_usage` runs episodes for it alone.
+The obstacle ahead comes from the UAV env itself (``obstacle_ahead_region``, default camera only, see
+:mod:`uav_env.view`); for other envs, or another camera, ``covers_obstacle_ahead`` is NaN.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_agdqn.common.evaluation import evaluate_episodes
+from sb3_agdqn.common.uav import OBSTACLE_AHEAD_METHOD
+
+Region = tuple[float, float, float, float]
+
+
+class GlimpseUsageRecorder:
+    """
+    Collects, step by step of a one-env evaluation, where the glimpses were and what they covered.
+
+    :param model: an algorithm whose policy has ``locations`` in its state (AG-DQN)
+    :param env: the one-env evaluation VecEnv the episodes run on (asked for the obstacle ahead)
+    """
+
+    def __init__(self, model: BaseAlgorithm, env: VecEnv) -> None:
+        policy: Any = model.policy
+        if "locations" not in getattr(policy, "state_names", ()):
+            raise ValueError("GlimpseUsageRecorder needs a policy with glimpse locations in its state (AG-DQN)")
+        self.policy, self.env = policy, env
+        height, width = policy.observation_space.shape[-2:]  # channel-first images
+        blank = th.zeros((1, *policy.observation_space.shape), dtype=th.uint8)
+        seen = policy.q_net.diagnostics(blank, policy.initial_state(1))  # the initial layout and the glimpse size
+        assert seen.glimpse_size is not None and seen.locations is not None
+        self.initial = seen.locations[0].cpu().numpy()
+        self.half = np.array([seen.glimpse_size / width, seen.glimpse_size / height])  # in [-1, 1] units
+        self.pixels = np.array([width, height]) / 2  # [-1, 1] units -> pixels
+        self.per_step: dict[int, list[np.ndarray]] = {}
+        self.centre: list[bool] = []
+        self.padding: list[float] = []
+        self.moved: list[float] = []
+        self.ahead: list[bool] = []  # per step with an obstacle ahead: did a glimpse box overlap it
+        self.steps_ahead_known = 0
+        self.supported = True
+        self._t = 0
+        self._next_region: Region | None = None
+        self._next_known = False
+
+    def _region(self, at_start: bool) -> tuple[Region | None, bool]:
+        """The obstacle-ahead region of the env's current frame (or its episode's first) and whether it is known."""
+        if not self.supported:
+            return None, False
+        try:
+            return self.env.env_method(OBSTACLE_AHEAD_METHOD, at_start=at_start, indices=[0])[0], True
+        except (AttributeError, ValueError):
+            self.supported = False  # not the UAV env, or a camera the geometry does not model
+            return None, False
+
+    def __call__(self, step: dict[str, Any]) -> None:
+        start = bool(step["episode_starts"][0])
+        if start:
+            self._t = 0
+        # The glimpse centres this step cut (the initial layout at an episode start) and the next step's.
+        used = self.initial if start else self.policy.state_entry(step["previous_state"], "locations")[0]
+        self.centre.append(bool(np.any(np.all(np.abs(used) <= self.half, axis=1))))
+        inside = np.clip(np.minimum(used + self.half, 1) - np.maximum(used - self.half, -1), 0, None) / (2 * self.half)
+        self.padding.append(float(1 - inside.prod(axis=1).mean()))
+        self.per_step.setdefault(self._t, []).append(used)
+        done = bool(step["dones"][0])
+        if not done:
+            new = self.policy.state_entry(step["state"], "locations")[0]
+            self.moved.append(float(np.linalg.norm((new - used) * self.pixels, axis=1).mean()))
+        # The region of the frame this step saw: asked after the previous step (the env has moved on since), or,
+        # on the evaluation's first step, from the episode's start (unknown if that episode already ended).
+        region, known = self._next_region, self._next_known
+        if not known and start and not done:
+            region, known = self._region(at_start=True)
+        if known:
+            self.steps_ahead_known += 1
+            if region is not None:
+                self.ahead.append(self._overlaps(used, region))
+        # After an episode end the VecEnv has reset: the env's frame is the next episode's first.
+        self._next_region, self._next_known = self._region(at_start=False)
+        self._t += 1
+
+    def _overlaps(self, used: np.ndarray, region: Region) -> bool:
+        u0, v0, u1, v1 = region
+        low, high = used - self.half, used + self.half
+        return bool(np.any((low[:, 0] < u1) & (high[:, 0] > u0) & (low[:, 1] < v1) & (high[:, 1] > v0)))
+
+    def summary(self) -> dict[str, float]:
+        """
+        :return: ``centre_seen`` (share of steps with the image centre, the flight direction, inside a glimpse),
+            ``padding`` (mean share of a glimpse outside the image: zero padding), ``spread_px`` (std of a
+            glimpse's position across episodes at the same step, mean over steps, glimpses and axes, in pixels:
+            ~0 means the placement ignores the images), ``moved_px`` (mean distance a glimpse moves per step),
+            ``covers_obstacle_ahead`` (share of the steps with an obstacle ahead, the one a forward flight would
+            hit, on which a glimpse box overlaps its front face at flight altitude; NaN where the env cannot
+            tell) and ``obstacle_ahead`` (share of steps with such an obstacle)
+        """
+        nan = float("nan")
+        known = self.supported and self.steps_ahead_known > 0
+        spreads = [np.stack(locs).std(axis=0) * self.pixels for locs in self.per_step.values() if len(locs) > 1]
+        return dict(
+            centre_seen=float(np.mean(self.centre)) if self.centre else nan,
+            padding=float(np.mean(self.padding)) if self.padding else nan,
+            spread_px=float(np.mean(spreads)) if spreads else nan,
+            moved_px=float(np.mean(self.moved)) if self.moved else nan,
+            covers_obstacle_ahead=float(np.mean(self.ahead)) if self.supported and self.ahead else nan,
+            obstacle_ahead=len(self.ahead) / self.steps_ahead_known if known else nan,
+        )
+
+
+def glimpse_usage(model: BaseAlgorithm, env: VecEnv, n_episodes: int) -> dict[str, float] | None:
+    """
+    Where a trained AG-DQN's glimpses look, over ``n_episodes`` greedy episodes (``None`` without glimpses).
+
+    :param model: the trained model
+    :param env: a one-env evaluation VecEnv
+    :param n_episodes: episodes
+    :return: :meth:`GlimpseUsageRecorder.summary`
+    """
+    if "locations" not in getattr(model.policy, "state_names", ()):
+        return None
+    recorder = GlimpseUsageRecorder(model, env)
+    evaluate_episodes(model, env, n_episodes, deterministic=True, step_callback=recorder)
+    return recorder.summary()
+
+
+def record_glimpse_usage(logger: Any, usage: dict[str, float]) -> None:
+    """Record a usage summary on an SB3 logger as ``glimpse/<key>`` (TensorBoard, CSV), NaNs left out."""
+    for key, value in usage.items():
+        if np.isfinite(value):
+            logger.record(f"glimpse/{key}", value)

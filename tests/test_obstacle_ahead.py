@@ -1,0 +1,74 @@
+"""Issue 16: the obstacle a forward flight would hit, in the camera image, and whether a glimpse covers it."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import uav_env  # noqa: F401  (registers the ids)
+from sb3_agdqn import AGDQN
+from sb3_agdqn.common.evaluation import evaluate_episodes
+from sb3_agdqn.common.glimpse_usage import GlimpseUsageRecorder, glimpse_usage, record_glimpse_usage
+from uav_env.geometry import Layout
+
+SMALL = "UAVObstacleAvoidanceSmall-v0"  # 64 x 64
+
+
+def one_pillar(y: float, x: float = 3.0) -> Layout:
+    return Layout(start=(0.0, 0.0), kinds=("pillar",), centers=np.array([[x, y]]), sizes=np.array([[0.6, 0.6]]),
+                  velocities=np.zeros(1))
+
+
+@pytest.mark.parametrize("y", [0.5, 0.0, -0.4])
+def test_region_matches_the_rendered_obstacle(y: float) -> None:
+    env = gym.make(SMALL, randomize_appearance=False).unwrapped
+    obs, _ = env.reset(seed=0, options={"layout": one_pillar(y)})
+    u0, v0, u1, v1 = env.obstacle_ahead_region()
+    assert v0 < 0 < v1 and u0 < u1
+    row = obs[32].astype(int).sum(axis=1)
+    background = row[0]
+    obstacle_columns = np.flatnonzero(row != background)
+    obstacle_columns = obstacle_columns[row[obstacle_columns] == row[obstacle_columns].min()]  # the pillar's colour
+    # Pixel column i spans [i, i + 1) / 32 - 1 in [-1, 1] units. The region is the front face; the silhouette may
+    # add the side face turned to the drone (about a pixel at 3 m), hence 1.5 px.
+    assert (u0 + 1) * 32 == pytest.approx(obstacle_columns.min(), abs=1.5)
+    assert (u1 + 1) * 32 == pytest.approx(obstacle_columns.max() + 1, abs=1.5)
+    assert env.obstacle_ahead_region(at_start=True) == (u0, v0, u1, v1)
+    env.close()
+
+
+def test_no_region_when_the_way_ahead_is_clear_or_the_camera_is_not_the_default() -> None:
+    env = gym.make(SMALL, randomize_appearance=False).unwrapped
+    env.reset(seed=0, options={"layout": one_pillar(2.5)})  # beside the flight line
+    assert env.obstacle_ahead_region() is None
+    env.close()
+    chase = gym.make(SMALL, camera_height=0.5, camera_back=1.0, camera_pitch=20.0).unwrapped
+    chase.reset(seed=0)
+    with pytest.raises(ValueError, match="models the default camera only"):
+        chase.obstacle_ahead_region()
+    chase.close()
+
+
+def test_recorder_reports_coverage_of_the_obstacle_ahead_and_logs_it() -> None:
+    env = DummyVecEnv([lambda: gym.make(SMALL, n_obstacles=10)])
+    kwargs = dict(n_glimpses=4, glimpse_size=16, remedies=["centre"], glimpse_kwargs=dict(use_emission=False))
+    model = AGDQN("AGDQNPolicy", env, buffer_size=100, seed=0, policy_kwargs=kwargs)
+    recorder = GlimpseUsageRecorder(model, env)
+    evaluate_episodes(model, env, 3, deterministic=True, step_callback=recorder)
+    usage = recorder.summary()
+    # A fixed glimpse on the image centre: the flight line, so every obstacle ahead at flight altitude is seen.
+    assert usage["centre_seen"] == 1.0 and usage["spread_px"] == 0.0
+    assert 0 < usage["obstacle_ahead"] <= 1 and usage["covers_obstacle_ahead"] == 1.0
+    model.set_logger(configure(None, []))
+    record_glimpse_usage(model.logger, usage)
+    assert model.logger.name_to_value["glimpse/covers_obstacle_ahead"] == 1.0
+    assert "glimpse/spread_px" in model.logger.name_to_value
+
+
+def test_a_chase_camera_gives_nan_not_an_error() -> None:
+    env = DummyVecEnv([lambda: gym.make(SMALL, n_obstacles=10, camera_height=0.5, camera_back=1.0)])
+    model = AGDQN("AGDQNPolicy", env, buffer_size=100, seed=0, policy_kwargs=dict(n_glimpses=4, glimpse_size=16))
+    usage = glimpse_usage(model, env, 1)
+    assert usage is not None and np.isnan(usage["covers_obstacle_ahead"]) and np.isnan(usage["obstacle_ahead"])
+    assert usage["centre_seen"] == 0.0  # the rest is still measured
