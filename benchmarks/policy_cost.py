@@ -267,7 +267,14 @@ def main() -> None:
         default={},
         help="JSON overrides of AG-DQN's glimpse_kwargs, e.g. '{\"extraction_first_stride\": 1}'",
     )
+    parser.add_argument(
+        "--policy-kwargs",
+        type=json.loads,
+        default={},
+        help="JSON overrides of AG-DQN's policy kwargs, e.g. '{\"remedies\": [\"gist\"]}' (issue 16)",
+    )
     args = parser.parse_args()
+    POLICIES["AG-DQN"][1].update(args.policy_kwargs)
     if args.quick:
         args.latency_reps, args.train_reps = 10, 0
     th.set_num_threads(args.threads)
@@ -293,7 +300,7 @@ def run(args: argparse.Namespace) -> None:
     print(
         f"AG-DQN: {encoder.n_glimpses} glimpses of {encoder.glimpse_size}x{encoder.glimpse_size}, coverage "
         f"{agdqn_policy.coverage:.1%}; Extraction Network: {describe_extraction(encoder.extraction.cnn)}; "
-        f"glimpse_kwargs {agdqn_policy.glimpse_kwargs}"
+        f"glimpse_kwargs {agdqn_policy.glimpse_kwargs}, remedies {agdqn_policy.remedies}"
     )
     macs, lstm_macs, params = {}, {}, {}
     for name, model in models.items():

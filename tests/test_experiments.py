@@ -161,6 +161,16 @@ def test_remedies_and_ablations_studies_select_their_switches():
         AGDQNPolicy(space, spaces.Discrete(3), lambda _: 1e-4, **spec.hyperparams["policy_kwargs"])
 
 
+def test_a_remedies_run_records_where_its_glimpses_looked(tmp_path):
+    spec = build_specs("remedies", algos=["all"], seeds=[0], steps=200, eval_freq=100, eval_episodes=2,
+                       image_size=36, overrides=TINY)[0]
+    run_one(spec, tmp_path / "runs", verbose=0)
+    lines = (tmp_path / "runs" / "all" / "seed_0" / "glimpses.csv").read_text().splitlines()
+    assert lines[0].split(",")[:4] == ["timesteps", "centre_seen", "padding", "spread_px"]
+    assert "covers_obstacle_ahead" in lines[0] and len(lines) == 1 + 3  # evaluations at 0, 100 and 200 steps
+    assert float(lines[1].split(",")[1]) == 1.0  # before training the centre remedy has a glimpse on the centre
+
+
 def test_every_run_of_a_study_flies_the_same_env(tmp_path):
     specs = build_specs("comparison", seeds=[0])
     envs = {spec.name: spec.env_kwargs for spec in specs}

@@ -250,6 +250,16 @@ def is_finished(run_dir: Path, n_timesteps: int) -> bool:
         return False
 
 
+def append_glimpse_row(path: Path, timesteps: int, usage: dict[str, float]) -> None:
+    """Append one evaluation's glimpse usage (issue 16) to ``glimpses.csv`` (header written with the first row)."""
+    fresh = not path.is_file()
+    with path.open("a", newline="") as handle:
+        writer = csv.writer(handle)
+        if fresh:
+            writer.writerow(["timesteps", *usage])
+        writer.writerow([timesteps, *(f"{value:.6g}" for value in usage.values())])
+
+
 class CurveCallback(BaseCallback):
     """
     Evaluates on the unseen layouts every ``eval_freq`` steps (and at the start of a fresh run), writes
@@ -307,7 +317,9 @@ class _Run:
         episodes = evaluate_episodes(model, self.eval_env, self.spec.eval_episodes, deterministic=True,
                                      step_callback=recorder)
         if recorder is not None:
-            record_glimpse_usage(model.logger, recorder.summary())
+            usage = recorder.summary()
+            record_glimpse_usage(model.logger, usage)
+            append_glimpse_row(self.dir / "glimpses.csv", model.num_timesteps, usage)
         t = model.num_timesteps
         freq = self.spec.eval_freq
         # The scheduled step this evaluation stands for (curves of all seeds align on it); an evaluation off
