@@ -92,6 +92,17 @@ def test_episode_parity(exported):
     assert check_episode(model, env, onnx_paths, ts_paths) >= 1
 
 
+def test_episode_parity_with_the_issue16_remedies(tmp_path):
+    """The gist (read in `advance`), the retina's stacked scales and the scaled emission export too."""
+    env = make_env("AGDQNPolicy")
+    model = make_model("AGDQNPolicy", env, remedies=["detach", "gist", "centre", "retina"],
+                       emission_lr_multiplier=3.0)
+    onnx_paths = export_policy(model.policy.q_net, tmp_path / "p.onnx", "onnx")
+    ts_paths = export_policy(model.policy.q_net, tmp_path / "p.pt", "torchscript")
+    assert check_episode(model, env, onnx_paths, ts_paths) >= 1
+    env.close()
+
+
 @pytest.mark.parametrize("head", [dict(n_atoms=51), dict(dueling=True), dict(noisy=True)])
 def test_episode_parity_heads(tmp_path, head):
     """C51 (expected Q-values), dueling and noisy (mean weights) heads export too."""

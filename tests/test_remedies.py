@@ -3,12 +3,14 @@
 import numpy as np
 import pytest
 import torch as th
+import torch.nn.functional as F
 from gymnasium import spaces
 from helpers import make_image_env, policy_kwargs_for
 from stable_baselines3.common.logger import configure
 
 from sb3_agdqn import AGDQN, AGDQNPolicy
 from sb3_agdqn.nets.agdqn.encoder import REMEDIES, GlimpseNetworkEncoder
+from sb3_agdqn.nets.agdqn.gist import GistNetwork
 from sb3_agdqn.nets.agdqn.spatial_transformer import SpatialTransformer, initial_locations, inside_extent
 
 IMAGE, K, G = 36, 4, 8
@@ -107,6 +109,15 @@ def test_detach_keeps_the_forward_pass_of_the_paper() -> None:
 
 
 # --------------------------------------------------------------------------------------------- (b) gist
+@pytest.mark.parametrize(("height", "width"), [(227, 227), (64, 64), (40, 52)])
+def test_gist_pooling_is_adaptive_average_pooling(height: int, width: int) -> None:
+    gist = GistNetwork(3, (height, width), gist_size=16)
+    frames = th.rand(2, 3, height, width)
+    pooled = th.matmul(gist.pool_h, th.matmul(frames, gist.pool_w.t()))
+    th.testing.assert_close(pooled, F.adaptive_avg_pool2d(frames, 16))
+    assert "pool_h" not in gist.state_dict()  # fixed, rebuilt from the image size
+
+
 def _next_locations(policy: AGDQNPolicy, frame: th.Tensor) -> th.Tensor:
     """The Emission Network's output after a step with LSTM1's state held fixed: only the frame differs."""
     encoder = policy.q_net.encoder
