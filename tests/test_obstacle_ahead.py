@@ -72,3 +72,19 @@ def test_a_chase_camera_gives_nan_not_an_error() -> None:
     usage = glimpse_usage(model, env, 1)
     assert usage is not None and np.isnan(usage["covers_obstacle_ahead"]) and np.isnan(usage["obstacle_ahead"])
     assert usage["centre_seen"] == 0.0  # the rest is still measured
+
+
+def test_glimpse_usage_callback_logs_during_learn() -> None:
+    from sb3_agdqn.common.glimpse_usage import GlimpseUsageCallback
+
+    env = gym.make(SMALL, n_obstacles=10)
+    model = AGDQN("AGDQNPolicy", env, buffer_size=200, learning_starts=50, seed=0,
+                  policy_kwargs=dict(n_glimpses=4, glimpse_size=16))
+    model.set_logger(configure(None, []))
+    callback = GlimpseUsageCallback(eval_freq=30, n_episodes=2, env_kwargs=dict(n_obstacles=10))
+    model.learn(60, callback=callback)
+    assert [t for t, _ in callback.evaluations] == [30, 60]
+    assert {"spread_px", "covers_obstacle_ahead"} <= set(callback.evaluations[-1][1])
+    assert "glimpse/spread_px" in model.logger.name_to_value
+    with pytest.raises(ValueError, match="must be >= 1"):
+        GlimpseUsageCallback(eval_freq=0)

@@ -12,6 +12,9 @@ The paper's episode metrics, during training and in evaluation.
   ``info`` has ``is_success``) that also logs ``eval/discounted_return``, ``eval/flight_distance``,
   ``eval/collision_rate`` and ``eval/success_rate``. ``python -m sb3_agdqn.zoo train`` uses it for ``--eval-freq``.
 
+- :class:`~sb3_agdqn.common.glimpse_usage.GlimpseUsageCallback` (issue 16): where AG-DQN's glimpses look on
+  greedy episodes, logged as ``glimpse/*`` (spread, covers the obstacle ahead, centre seen, padding, movement).
+
 Metrics an env does not report (CartPole has no flight distance) are NaN in the records and not logged.
 """
 
@@ -36,6 +39,7 @@ from sb3_agdqn.common.evaluation import (
     evaluate_episodes,
     summarize,
 )
+from sb3_agdqn.common.glimpse_usage import GlimpseUsageCallback
 from sb3_agdqn.common.uav import EPISODE_OUTCOMES, FORWARD_ACTION, AlwaysForwardPolicy, episode_outcome
 
 __all__ = [
@@ -45,6 +49,7 @@ __all__ = [
     "EpisodeEvalCallback",
     "EpisodeMetricsCallback",
     "EpisodeRecord",
+    "GlimpseUsageCallback",
     "episode_means",
     "episode_outcome",
     "evaluate_episodes",

@@ -3,7 +3,9 @@ Where AG-DQN's glimpses look, measured over greedy episodes (issue 16): the fail
 evaluations read it, and it goes to TensorBoard as ``glimpse/*``.
 
 :class:`GlimpseUsageRecorder` is a ``step_callback`` of :func:`~sb3_agdqn.common.evaluation.evaluate_episodes`,
-so the usage comes from the very episodes an evaluation flies; :func:`glimpse_usage` runs episodes for it alone.
+so the usage comes from the very episodes an evaluation flies; :func:`glimpse_usage` runs episodes for it alone;
+:class:`GlimpseUsageCallback` logs it during ``learn`` (TensorBoard: ``glimpse/spread_px``,
+``glimpse/covers_obstacle_ahead``, ...).
 The obstacle ahead comes from the UAV env itself (``obstacle_ahead_region``, default camera only, see
 :mod:`uav_env.view`); for other envs, or another camera, ``covers_obstacle_ahead`` is NaN.
 """
@@ -12,10 +14,12 @@ from __future__ import annotations
 
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_agdqn.common.evaluation import evaluate_episodes
 from sb3_agdqn.common.uav import OBSTACLE_AHEAD_METHOD
@@ -140,3 +144,57 @@ def record_glimpse_usage(logger: Any, usage: dict[str, float]) -> None:
     for key, value in usage.items():
         if np.isfinite(value):
             logger.record(f"glimpse/{key}", value)
+
+
+class GlimpseUsageCallback(BaseCallback):
+    """
+    Every ``eval_freq`` calls, fly ``n_episodes`` greedy episodes on ``eval_env`` and log where AG-DQN's glimpses
+    looked: ``glimpse/spread_px``, ``glimpse/covers_obstacle_ahead``, ``glimpse/centre_seen``, ... (see
+    :meth:`GlimpseUsageRecorder.summary`); a policy without glimpses logs nothing. The summaries are kept in
+    :attr:`evaluations` as ``(num_timesteps, summary)``.
+
+    In a zoo YAML: ``callback: [sb3_agdqn.common.glimpse_usage.GlimpseUsageCallback: {eval_freq: 5000}]`` (the
+    eval env is then built from the training env's id, with ``env_kwargs``).
+
+    :param eval_env: the evaluation env (one env; a ``gym.Env`` is wrapped in a ``DummyVecEnv``), or an env id
+    :param eval_freq: callback calls (env steps per env) between two measurements
+    :param n_episodes: episodes per measurement
+    :param env_kwargs: keyword arguments of ``gym.make`` when ``eval_env`` is an id
+    """
+
+    def __init__(
+        self,
+        eval_env: gym.Env | VecEnv | str | None = None,
+        eval_freq: int = 10_000,
+        n_episodes: int = 20,
+        env_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__(verbose=0)
+        if eval_freq < 1 or n_episodes < 1:
+            raise ValueError(f"`eval_freq` and `n_episodes` must be >= 1, got {eval_freq} and {n_episodes}")
+        self._eval_env_arg, self._env_kwargs = eval_env, dict(env_kwargs or {})
+        self.eval_env: VecEnv | None = None
+        self.eval_freq, self.n_episodes = eval_freq, n_episodes
+        self.evaluations: list[tuple[int, dict[str, float]]] = []
+
+    def _init_callback(self) -> None:
+        env = self._eval_env_arg
+        if env is None:
+            env = self.training_env.get_attr("spec", indices=[0])[0].id
+        if isinstance(env, str):
+            env_id, kwargs = env, self._env_kwargs
+            env = DummyVecEnv([lambda: gym.make(env_id, **kwargs)])
+        elif not isinstance(env, VecEnv):
+            single = env
+            env = DummyVecEnv([lambda: single])
+        if env.num_envs != 1:
+            raise ValueError(f"GlimpseUsageCallback needs a one-env eval env, got {env.num_envs} envs")
+        self.eval_env = env
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.eval_freq == 0 and self.eval_env is not None:
+            usage = glimpse_usage(self.model, self.eval_env, self.n_episodes)
+            if usage is not None:
+                self.evaluations.append((self.num_timesteps, usage))
+                record_glimpse_usage(self.logger, usage)
+        return True
