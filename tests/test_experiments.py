@@ -331,6 +331,21 @@ def test_glimpse_usage_of_fixed_and_moving_glimpses(use_emission):
     assert glimpse_usage(drqn, make_eval_env("UAVObstacleAvoidanceSmall-v0", env_kwargs, 0), 1) is None
 
 
+def test_failures_markdown_shows_the_obstacle_ahead_columns():
+    from sb3_agdqn.experiments.failures import failures_markdown
+
+    counts = {name: 0 for name in EPISODE_OUTCOMES} | {"success": 5}
+    usage = dict(centre_seen=0.5, padding=0.1, spread_px=1.2, moved_px=2.0, covers_obstacle_ahead=0.25,
+                 obstacle_ahead=0.8)
+    result = {"episodes": 10, "env_id": "UAVObstacleAvoidanceSmall-v0", "env_kwargs": {}, "rows": {},
+              "runs": {"agdqn/seed_0": counts, "agdqn/seed_1": counts},
+              "glimpses": {"agdqn/seed_0": usage, "agdqn/seed_1": {**usage, "covers_obstacle_ahead": float("nan")}}}
+    text = failures_markdown(result)
+    assert "| covers ahead | ahead |" in text
+    assert "| agdqn/seed_0 | 50% | 50% | 10% | 1.2 | 2.0 | 25% | 80% |" in text
+    assert "| agdqn/seed_1 | 50% | 50% | 10% | 1.2 | 2.0 | - | 80% |" in text
+
+
 def test_failures_without_models_is_a_clear_error(tmp_path, capsys):
     run_dir = tmp_path / "runs" / "ddqn" / "seed_0"
     run_dir.mkdir(parents=True)
