@@ -238,6 +238,7 @@ def test_save_load_round_trip_with_each_switch(tmp_path, policy: dict) -> None:
         (dict(glimpse_kwargs={"gist_to_gating": True}), "needs the remedy 'gist'"),
         (dict(glimpse_kwargs={"remedies": ["gist"]}), "pass `remedies` as a policy keyword"),
         (dict(remedies=["retina"], glimpse_kwargs={"retina_scales": (1, 0)}), "`retina_scales` must be ints >= 1"),
+        (dict(remedies=["centre"], glimpse_size=IMAGE), "the remedy 'centre' keeps every glimpse inside"),
     ],
 )
 def test_bad_switch_values_raise_clear_errors(policy: dict, message: str) -> None:

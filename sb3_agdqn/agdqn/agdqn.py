@@ -359,13 +359,13 @@ class AGDQN(DQN):
     def train(self, gradient_steps: int, batch_size: int = 32) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
+        losses = []
+        if self.replay_buffer.n_valid_starts() == 0:
+            return  # no step has its next observation yet (possible with learning_starts=0)
         encoder = self._glimpse_encoder() if getattr(self, "glimpse_diagnostics", False) else None
         if encoder is not None:
             encoder.track_location_grads = True
             encoder.gradient_diagnostics()  # start from zero
-        losses = []
-        if self.replay_buffer.n_valid_starts() == 0:
-            return  # no step has its next observation yet (possible with learning_starts=0)
         for _ in range(gradient_steps):
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             if self._is_noisy:

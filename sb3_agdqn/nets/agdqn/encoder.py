@@ -228,6 +228,11 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
             use_gating=use_gating,
         )
         if "centre" in remedies:
+            if glimpse_size >= min(height, width):
+                raise ValueError(
+                    f"the remedy 'centre' keeps every glimpse inside the image: `glimpse_size` ({glimpse_size}) "
+                    f"must be smaller than the image's smaller side ({min(height, width)})"
+                )
             extent = inside_extent(glimpse_size, (height, width))
             layout = centred_initial_locations(n_glimpses, (height, width), extent)
         else:
