@@ -93,7 +93,12 @@ class ExportableQPolicy(nn.Module):
         if self.channels_last:
             obs = obs.permute(0, 3, 1, 2)
         out, new_state = self.q_net.unroll(obs.unsqueeze(1), tuple(state))
-        return (self.q_net.q_values(out[:, 0]), *new_state)
+        q_values = self.q_net.q_values(out[:, 0])
+        if state:
+            # Keep every state input in the graph even where the network does not read it (AG-DQN's locations
+            # with gist_timing="current"): ONNX export drops unread inputs, and the state interface is fixed.
+            q_values = q_values + 0.0 * th.stack([s.sum() for s in state]).sum()
+        return (q_values, *new_state)
 
 
 def observation_shape(q_net: RecurrentQNetwork, channels_last: bool = True) -> tuple[int, ...]:

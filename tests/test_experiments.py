@@ -142,12 +142,14 @@ def test_remedies_and_ablations_studies_select_their_switches():
     from sb3_agdqn import AGDQNPolicy
 
     remedies = {s.name: s for s in build_specs("remedies", seeds=[0])}
-    assert list(remedies) == ["agdqn", "detach", "gist", "centre", "retina", "emission_lr", "all"]
+    assert list(remedies) == ["agdqn", "detach", "gist", "gist_current", "centre", "retina", "emission_lr", "all"]
     assert all(spec.hyperparams["glimpse_diagnostics"] is True for spec in remedies.values())
     kwargs = {name: spec.hyperparams["policy_kwargs"] for name, spec in remedies.items()}
     assert "remedies" not in kwargs["agdqn"] and "emission_lr_multiplier" not in kwargs["agdqn"]
     for name in ("detach", "gist", "centre", "retina"):
         assert kwargs[name]["remedies"] == [name]
+    assert kwargs["gist_current"]["remedies"] == ["gist"]
+    assert kwargs["gist_current"]["glimpse_kwargs"] == {"gist_timing": "current"}
     assert kwargs["emission_lr"]["emission_lr_multiplier"] == 10.0
     assert kwargs["all"]["remedies"] == ["detach", "gist", "centre", "retina"]
     assert kwargs["all"]["n_glimpses"] == kwargs["agdqn"]["n_glimpses"]  # merged into the config's kwargs

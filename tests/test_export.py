@@ -92,11 +92,13 @@ def test_episode_parity(exported):
     assert check_episode(model, env, onnx_paths, ts_paths) >= 1
 
 
-def test_episode_parity_with_the_issue16_remedies(tmp_path):
+@pytest.mark.parametrize("timing", ["next", "current"])
+def test_episode_parity_with_the_issue16_remedies(tmp_path, timing):
     """The gist (read in `advance`), the retina's stacked scales and the scaled emission export too."""
     env = make_env("AGDQNPolicy")
+    kwargs = policy_kwargs_for("AGDQNPolicy")["glimpse_kwargs"]
     model = make_model("AGDQNPolicy", env, remedies=["detach", "gist", "centre", "retina"],
-                       emission_lr_multiplier=3.0)
+                       emission_lr_multiplier=3.0, glimpse_kwargs={**kwargs, "gist_timing": timing})
     onnx_paths = export_policy(model.policy.q_net, tmp_path / "p.onnx", "onnx")
     ts_paths = export_policy(model.policy.q_net, tmp_path / "p.pt", "torchscript")
     assert check_episode(model, env, onnx_paths, ts_paths) >= 1

@@ -138,6 +138,36 @@ def test_gist_makes_the_emission_depend_on_the_frame(to_gating: bool) -> None:
     assert policy.q_net.encoder.emission.net[0].in_features == paper.q_net.encoder.emission.net[0].in_features + 8
 
 
+def test_gist_timing_current_places_the_glimpses_on_the_frame_they_are_emitted_from() -> None:
+    dark, bright = th.zeros(1, 1, 3, IMAGE, IMAGE, dtype=th.uint8), th.zeros(1, 1, 3, IMAGE, IMAGE, dtype=th.uint8)
+    bright[..., : IMAGE // 2] = 255
+    policy = make_policy(("gist",), glimpse_kwargs={"gist_timing": "current"})
+    start = policy.initial_state(1)
+    seen = {}
+    for name, frame in (("dark", dark), ("bright", bright)):
+        cut = policy.q_net.diagnostics(frame[:, 0], start).locations
+        with th.no_grad():
+            _, after = policy.q_net.unroll(frame, start)
+        th.testing.assert_close(after.locations, cut)  # the state holds the glimpses this step cut
+        seen[name] = cut
+    assert not th.equal(seen["dark"], seen["bright"]), "the glimpses of a frame must depend on that frame"
+    paper = make_policy()
+    th.testing.assert_close(paper.q_net.diagnostics(dark[:, 0], start).locations,
+                            paper.q_net.diagnostics(bright[:, 0], start).locations)  # the paper: from the state
+
+
+def test_glimpse_usage_reads_the_own_step_locations_with_gist_timing_current() -> None:
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_agdqn.common.glimpse_usage import glimpse_usage
+
+    env = DummyVecEnv([lambda: make_image_env(IMAGE)])
+    model = AGDQN("AGDQNPolicy", env, buffer_size=50, seed=0,
+                  policy_kwargs=small_kwargs(("gist",), glimpse_kwargs={"gist_timing": "current"}))
+    usage = glimpse_usage(model, env, 2)
+    assert usage is not None and usage["moved_px"] > 0 and np.isnan(usage["covers_obstacle_ahead"])
+
+
 # ------------------------------------------------------------------------------------------- (c) centre
 def test_centre_layout_covers_the_centre_and_every_box_stays_inside() -> None:
     policy = make_policy(("centre",))
@@ -200,8 +230,9 @@ def test_the_paper_default_keeps_one_parameter_group() -> None:
     "policy",
     [dict(remedies=("detach",)), dict(remedies=("gist",)), dict(remedies=("centre",)), dict(remedies=("retina",)),
      dict(emission_lr_multiplier=5.0), dict(remedies=REMEDIES, emission_lr_multiplier=5.0,
-                                             glimpse_kwargs={"gist_to_gating": True})],
-    ids=["detach", "gist", "centre", "retina", "emission_lr", "all"],
+                                             glimpse_kwargs={"gist_to_gating": True}),
+     dict(remedies=("gist", "detach"), glimpse_kwargs={"gist_timing": "current"})],
+    ids=["detach", "gist", "centre", "retina", "emission_lr", "all", "gist_current"],
 )
 def test_save_load_round_trip_with_each_switch(tmp_path, policy: dict) -> None:
     remedies = tuple(policy.pop("remedies", ()))
@@ -239,6 +270,9 @@ def test_save_load_round_trip_with_each_switch(tmp_path, policy: dict) -> None:
         (dict(glimpse_kwargs={"remedies": ["gist"]}), "pass `remedies` as a policy keyword"),
         (dict(remedies=["retina"], glimpse_kwargs={"retina_scales": (1, 0)}), "`retina_scales` must be ints >= 1"),
         (dict(remedies=["centre"], glimpse_size=IMAGE), "the remedy 'centre' keeps every glimpse inside"),
+        (dict(remedies=["gist"], glimpse_kwargs={"gist_timing": "later"}), "`gist_timing` must be one of"),
+        (dict(remedies=["gist"], glimpse_kwargs={"gist_timing": "current", "use_second_lstm": False}),
+         "needs the second LSTM"),
     ],
 )
 def test_bad_switch_values_raise_clear_errors(policy: dict, message: str) -> None:

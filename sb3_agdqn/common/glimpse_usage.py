@@ -45,6 +45,10 @@ class GlimpseUsageRecorder:
         seen = policy.q_net.diagnostics(blank, policy.initial_state(1))  # the initial layout and the glimpse size
         assert seen.glimpse_size is not None and seen.locations is not None
         self.initial = seen.locations[0].cpu().numpy()
+        # The gist remedy with gist_timing="current" emits a step's glimpses from its own frame: the state a step
+        # returns holds the glimpses it cut, not the next step's.
+        self.own_step_in_state = bool(getattr(policy.q_net.encoder, "emits_for_current_frame", False))
+        self._previous_used: np.ndarray | None = None
         self.half = np.array([seen.glimpse_size / width, seen.glimpse_size / height])  # in [-1, 1] units
         self.pixels = np.array([width, height]) / 2  # [-1, 1] units -> pixels
         self.per_step: dict[int, list[np.ndarray]] = {}
@@ -72,16 +76,19 @@ class GlimpseUsageRecorder:
         start = bool(step["episode_starts"][0])
         if start:
             self._t = 0
-        # The glimpse centres this step cut (the initial layout at an episode start) and the next step's.
-        used = self.initial if start else self.policy.state_entry(step["previous_state"], "locations")[0]
+        # The glimpse centres this step cut: the state passed into it (the initial layout at an episode start).
+        if self.own_step_in_state:
+            used = self.policy.state_entry(step["state"], "locations")[0]
+        else:
+            used = self.initial if start else self.policy.state_entry(step["previous_state"], "locations")[0]
         self.centre.append(bool(np.any(np.all(np.abs(used) <= self.half, axis=1))))
         inside = np.clip(np.minimum(used + self.half, 1) - np.maximum(used - self.half, -1), 0, None) / (2 * self.half)
         self.padding.append(float(1 - inside.prod(axis=1).mean()))
         self.per_step.setdefault(self._t, []).append(used)
         done = bool(step["dones"][0])
-        if not done:
-            new = self.policy.state_entry(step["state"], "locations")[0]
-            self.moved.append(float(np.linalg.norm((new - used) * self.pixels, axis=1).mean()))
+        if not start and self._previous_used is not None:
+            self.moved.append(float(np.linalg.norm((used - self._previous_used) * self.pixels, axis=1).mean()))
+        self._previous_used = used
         # The region of the frame this step saw: asked after the previous step (the env has moved on since), or,
         # on the evaluation's first step, from the episode's start (unknown if that episode already ended).
         region, known = self._next_region, self._next_known

@@ -15,7 +15,8 @@ only the RecurrentPPO peer, which has no YAML, uses :data:`FALLBACK_CONFIGS` (``
   the coverages 8 / 32 / 48 % (:func:`glimpse_settings`).
 - ``extensions`` (Fig. 9): AG-DQN alone, with dueling, PER, noisy nets, C51, each alone, and all together.
 - ``remedies`` (issue 16, beyond the paper): AG-DQN as in the paper and with each remedy for glimpses that do not
-  look at the scene, alone (``detach``, ``gist``, ``centre``, ``retina``, ``emission_lr``), and all together; every
+  look at the scene, alone (``detach``, ``gist``, ``gist_current``, ``centre``, ``retina``, ``emission_lr``), and
+  all together (the gist at the paper's timing); every
   entry logs the location gradients per path (``glimpse_diagnostics``).
 - ``ablations`` (the paper's future work): AG-DQN with one component off in turn: attention, gating, emission
   (fixed glimpses), second LSTM.
@@ -137,6 +138,8 @@ STUDIES: dict[str, list[StudyEntry]] = {
         _remedy("agdqn", "AG-DQN (paper)"),
         _remedy("detach", "AG-DQN, locations detached outside the sampler", remedies=["detach"]),
         _remedy("gist", "AG-DQN, gist of the frame to the emission", remedies=["gist"]),
+        _remedy("gist_current", "AG-DQN, gist places the glimpses on its own frame", remedies=["gist"],
+                glimpse_kwargs={"gist_timing": "current"}),
         _remedy("centre", "AG-DQN, centre in the layout, boxes inside", remedies=["centre"]),
         _remedy("retina", "AG-DQN, 1x + 2x retina", remedies=["retina"]),
         _remedy("emission_lr", f"AG-DQN, emission lr x{EMISSION_LR_MULTIPLIER:g}",

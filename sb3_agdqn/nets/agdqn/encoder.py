@@ -16,7 +16,9 @@ Per step t, with the state :class:`GlimpseState` ``(h, c, h2, c2, locations)`` =
 Remedies of issue 16 (``remedies=(...)``; the default ``()`` is the paper's network exactly, see
 :data:`REMEDIES` and docs/architecture.md, "Remedies (issue 16)"):
     "detach"  the Gating Mechanism reads ``L_t.detach()``: the locations get gradient only through the sampler
-    "gist"    L_{t+1} = EmissionNetwork([h2, Gist(image_t)]); ``gist_to_gating`` also feeds it to the gating
+    "gist"    L_{t+1} = EmissionNetwork([h2_t, Gist(image_t)]); ``gist_to_gating`` also feeds it to the gating;
+              ``gist_timing="current"``: L_t = EmissionNetwork([h2_{t-1}, Gist(image_t)]), placed on the frame it
+              is emitted from (the state's ``locations`` then holds the step's own glimpses)
     "centre"  the initial layout covers the image centre and every g x g box stays inside the image
     "retina"  each glimpse is a stack of patches at ``retina_scales`` (1x and 2x), resampled to g x g
 """
@@ -74,6 +76,7 @@ class GlimpseStateWithoutLSTM2(NamedTuple):
 
 # The remedies of issue 16, by name (docs/architecture.md, "Remedies (issue 16)").
 REMEDIES = ("detach", "gist", "centre", "retina")
+GIST_TIMINGS = ("next", "current")
 
 
 def check_remedies(remedies: Sequence[str]) -> tuple[str, ...]:
@@ -144,6 +147,9 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
     :param gist_size: remedy "gist": side of the pooled frame the Gist Network reads (at most the image side)
     :param gist_dim: remedy "gist": size of the gist vector
     :param gist_to_gating: remedy "gist": also concatenate the gist to the context entering the gating
+    :param gist_timing: remedy "gist": ``"next"`` (the paper's timing: the gist of frame t and h2_t emit the
+        glimpses of frame t+1) or ``"current"`` (the gist of frame t and h2_{t-1} emit the glimpses of frame t
+        itself, before they are cut; needs the second LSTM)
     :param retina_scales: remedy "retina": patch side multipliers, each resampled to g x g
     """
 
@@ -173,6 +179,7 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         gist_size: int = 16,
         gist_dim: int = 64,
         gist_to_gating: bool = False,
+        gist_timing: str = "next",
         retina_scales: Sequence[int] = (1, 2),
     ) -> None:
         remedies = check_remedies(remedies)
@@ -204,6 +211,13 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
             raise ValueError("`gist_to_gating=True` needs the remedy 'gist' in `remedies`")
         self.gist = GistNetwork(n_channels, (height, width), gist_size, gist_dim) if "gist" in remedies else None
         self.gist_to_gating = gist_to_gating
+        if gist_timing not in GIST_TIMINGS:
+            raise ValueError(f"`gist_timing` must be one of {GIST_TIMINGS}, got {gist_timing!r}")
+        if gist_timing == "current" and not use_second_lstm:
+            raise ValueError("`gist_timing='current'` needs the second LSTM (`use_second_lstm=True`)")
+        # "current": the state's locations are those the step cut, emitted in attend from the step's frame.
+        self.gist_timing = gist_timing
+        self.emits_for_current_frame = self.gist is not None and gist_timing == "current" and use_emission
         scales = tuple(int(s) for s in retina_scales) if "retina" in remedies else (1,)
         self.spatial_transformer = SpatialTransformer(glimpse_size, scales=scales)
         # Off by default (zero cost): AGDQN(glimpse_diagnostics=True) switches it on during training.
@@ -267,7 +281,8 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         self, encoded: th.Tensor, state: RecurrentState | None
     ) -> tuple[th.Tensor, EncoderDiagnostics]:
         assert state is not None, "the Attention Mechanism needs LSTM1's previous hidden state"
-        locations = state_field(state, "locations")
+        locations = self._current_locations(encoded, state) if self.emits_for_current_frame else state_field(
+            state, "locations")
         batch = encoded.shape[0]
         for_sampler, for_gating = locations, locations.detach() if self.detach_locations else locations
         if self.track_location_grads and locations.requires_grad:
@@ -294,7 +309,21 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         )
         return g_t, report
 
+    def _current_locations(self, encoded: th.Tensor, state: RecurrentState) -> th.Tensor:
+        """``gist_timing="current"``: L_t = Emission([h2_{t-1}, Gist(frame_t)]), for the frame it is cut from."""
+        assert self.gist is not None
+        return self.emission(th.cat([state_field(state, "h2"), self.gist(encoded)], dim=-1))
+
     def advance(self, state: RecurrentState, encoded: th.Tensor | None = None) -> RecurrentState:
+        if self.emits_for_current_frame:
+            # The state still holds h2_{t-1}: the same L_t as attend (recomputed: the interface passes no
+            # intermediate results), stored as the step's glimpses; then LSTM2 steps.
+            if encoded is None:
+                raise ValueError("the remedy 'gist' needs this step's frames in `advance(state, encoded)`")
+            locations = self._current_locations(encoded, state)
+            assert self.second_lstm is not None  # checked in __init__
+            h2, c2 = self.second_lstm(state_field(state, "h"), (state_field(state, "h2"), state_field(state, "c2")))
+            return replace_state(state, h2=h2, c2=c2, locations=locations)
         h = state_field(state, "h")
         if self.second_lstm is None:
             emission_input, lstm2 = h, {}
