@@ -136,6 +136,43 @@ def test_studies_build_their_specs():
     assert small_kwargs["glimpse_size"] == round(base_kwargs["glimpse_size"] * 36 / base_size)
 
 
+def test_remedies_and_ablations_studies_select_their_switches():
+    from gymnasium import spaces
+
+    from sb3_agdqn import AGDQNPolicy
+
+    remedies = {s.name: s for s in build_specs("remedies", seeds=[0])}
+    assert list(remedies) == ["agdqn", "detach", "gist", "gist_current", "centre", "retina", "emission_lr", "all"]
+    assert all(spec.hyperparams["glimpse_diagnostics"] is True for spec in remedies.values())
+    kwargs = {name: spec.hyperparams["policy_kwargs"] for name, spec in remedies.items()}
+    assert "remedies" not in kwargs["agdqn"] and "emission_lr_multiplier" not in kwargs["agdqn"]
+    for name in ("detach", "gist", "centre", "retina"):
+        assert kwargs[name]["remedies"] == [name]
+    assert kwargs["gist_current"]["remedies"] == ["gist"]
+    assert kwargs["gist_current"]["glimpse_kwargs"] == {"gist_timing": "current"}
+    assert kwargs["emission_lr"]["emission_lr_multiplier"] == 10.0
+    assert kwargs["all"]["remedies"] == ["detach", "gist", "centre", "retina"]
+    assert kwargs["all"]["n_glimpses"] == kwargs["agdqn"]["n_glimpses"]  # merged into the config's kwargs
+    ablations = {s.name: s for s in build_specs("ablations", seeds=[0])}
+    switches = {name: spec.hyperparams["policy_kwargs"].get("glimpse_kwargs", {}) for name, spec in ablations.items()}
+    assert switches == {"agdqn": {}, "no_attention": {"use_attention": False}, "no_gating": {"use_gating": False},
+                        "no_emission": {"use_emission": False}, "no_lstm2": {"use_second_lstm": False}}
+    # Every entry builds on the study's image (64 px).
+    space = spaces.Box(0, 255, (3, 64, 64), np.uint8)
+    for spec in [*remedies.values(), *ablations.values()]:
+        AGDQNPolicy(space, spaces.Discrete(3), lambda _: 1e-4, **spec.hyperparams["policy_kwargs"])
+
+
+def test_a_remedies_run_records_where_its_glimpses_looked(tmp_path):
+    spec = build_specs("remedies", algos=["all"], seeds=[0], steps=200, eval_freq=100, eval_episodes=2,
+                       image_size=36, overrides=TINY)[0]
+    run_one(spec, tmp_path / "runs", verbose=0)
+    lines = (tmp_path / "runs" / "all" / "seed_0" / "glimpses.csv").read_text().splitlines()
+    assert lines[0].split(",")[:4] == ["timesteps", "centre_seen", "padding", "spread_px"]
+    assert "covers_obstacle_ahead" in lines[0] and len(lines) == 1 + 3  # evaluations at 0, 100 and 200 steps
+    assert float(lines[1].split(",")[1]) == 1.0  # before training the centre remedy has a glimpse on the centre
+
+
 def test_every_run_of_a_study_flies_the_same_env(tmp_path):
     specs = build_specs("comparison", seeds=[0])
     envs = {spec.name: spec.env_kwargs for spec in specs}
@@ -162,7 +199,7 @@ def test_report_refuses_runs_on_different_envs(tmp_path):
 
 
 def test_bad_arguments_give_clear_errors(capsys, tmp_path):
-    studies = "comparison, glimpses, recipe, crosscheck, extensions"
+    studies = "comparison, glimpses, remedies, ablations, recipe, crosscheck, extensions"
     with pytest.raises(StudyError, match=f"unknown study 'nope'; choose one of {studies}"):
         build_specs("nope")
     with pytest.raises(StudyError, match=r"unknown algorithm\(s\) \['ppo'\] .*choose from agdqn, darqn"):
@@ -287,11 +324,28 @@ def test_glimpse_usage_of_fixed_and_moving_glimpses(use_emission):
     assert usage is not None
     if not use_emission:
         # Fixed on the initial 2x2 grid (centres at +-0.5): 16-px glimpses on 64 px miss the centre, stay inside.
-        assert usage == dict(centre_seen=0.0, padding=0.0, spread_px=0.0, moved_px=0.0)
+        fixed = {key: usage[key] for key in ("centre_seen", "padding", "spread_px", "moved_px")}
+        assert fixed == dict(centre_seen=0.0, padding=0.0, spread_px=0.0, moved_px=0.0)
     else:
         assert usage["moved_px"] > 0 and 0 <= usage["padding"] < 1 and 0 <= usage["centre_seen"] <= 1
+    assert 0 <= usage["covers_obstacle_ahead"] <= 1 and 0 < usage["obstacle_ahead"] <= 1
     drqn = AGDQN("DRQNPolicy", make_train_env("UAVObstacleAvoidanceSmall-v0", env_kwargs, 1, 0), buffer_size=100)
     assert glimpse_usage(drqn, make_eval_env("UAVObstacleAvoidanceSmall-v0", env_kwargs, 0), 1) is None
+
+
+def test_failures_markdown_shows_the_obstacle_ahead_columns():
+    from sb3_agdqn.experiments.failures import failures_markdown
+
+    counts = {name: 0 for name in EPISODE_OUTCOMES} | {"success": 5}
+    usage = dict(centre_seen=0.5, padding=0.1, spread_px=1.2, moved_px=2.0, covers_obstacle_ahead=0.25,
+                 obstacle_ahead=0.8)
+    result = {"episodes": 10, "env_id": "UAVObstacleAvoidanceSmall-v0", "env_kwargs": {}, "rows": {},
+              "runs": {"agdqn/seed_0": counts, "agdqn/seed_1": counts},
+              "glimpses": {"agdqn/seed_0": usage, "agdqn/seed_1": {**usage, "covers_obstacle_ahead": float("nan")}}}
+    text = failures_markdown(result)
+    assert "| covers ahead | ahead |" in text
+    assert "| agdqn/seed_0 | 50% | 50% | 10% | 1.2 | 2.0 | 25% | 80% |" in text
+    assert "| agdqn/seed_1 | 50% | 50% | 10% | 1.2 | 2.0 | - | 80% |" in text
 
 
 def test_failures_without_models_is_a_clear_error(tmp_path, capsys):
