@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import difflib
 import importlib
 import importlib.util
 import sys
@@ -67,7 +68,6 @@ ALGO_DEFAULT_POLICY: dict[str, str] = {
     "ddqn": "CnnPolicy",
 }
 ALGO_KEYS = tuple(ALGO_DEFAULT_POLICY)
-COMMANDS = ("train", "enjoy", "optimize")
 ENV_PACKAGES = ("uav_env",)
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
@@ -246,17 +246,21 @@ def _experiment_manager_class(final_eval_episodes: int = 0) -> type[ExperimentMa
                     self.env_kwargs = {**entry["env_kwargs"], **self.env_kwargs}
                     self.args.env_kwargs = self.env_kwargs
             hyperparams, saved = super().read_hyperparameters()
-            # An extension of the zoo format: `eval_env_kwargs` in the YAML (e.g. unseen layouts), updating
-            # env_kwargs for the --eval-freq env; --eval-env-kwargs on the command line still wins.
+            # `eval_env_kwargs` in a YAML entry (release 0.1.0) is deprecated: rl_zoo3's own train would pass it to
+            # the algorithm. The eval env is the training env on the unseen layouts (UAV ids), unless
+            # --eval-env-kwargs is given.
             config_eval_kwargs = hyperparams.pop("eval_env_kwargs", None) or {}
+            saved.pop("eval_env_kwargs", None)
             if not isinstance(config_eval_kwargs, dict):
                 raise ZooConfigError(f"eval_env_kwargs in {self.config} must be a mapping, got {config_eval_kwargs!r}")
             if self._eval_env_kwargs_args is None:
+                from sb3_agdqn.experiments.envs import eval_env_kwargs
+
                 # rl_zoo3 builds the eval env with the --env-kwargs dict only, so env_kwargs given in the
                 # config alone (e.g. image_size) would be missing there: the eval env gets the same ones.
                 train_kwargs = hyperparams.get("env_kwargs")
                 base = train_kwargs if isinstance(train_kwargs, dict) else self.env_kwargs
-                self.eval_env_kwargs = {**base, **config_eval_kwargs}
+                self.eval_env_kwargs = {**eval_env_kwargs(self.env_name.gym_id, base), **config_eval_kwargs}
             if self.algo in ALGO_DEFAULT_POLICY:
                 if "policy" not in hyperparams:
                     hyperparams["policy"] = saved["policy"] = ALGO_DEFAULT_POLICY[self.algo]
@@ -299,6 +303,7 @@ class _SmallBufferLoader:
 
     def __init__(self, algorithm_class: type[AGDQN]) -> None:
         self.algorithm_class = algorithm_class
+        self.__name__ = algorithm_class.__name__  # push_to_hub names the class in the model card
 
     def load(self, path: str | Path, **kwargs: Any) -> AGDQN:
         kwargs["buffer_size"] = AGDQN.minimal_buffer_size(path)
@@ -319,22 +324,78 @@ def _stub_hub_download() -> None:
 
 
 # ------------------------------------------------------------------------------------------- commands
-def _option(argv: Sequence[str], *names: str) -> str | None:
-    """The value of an option (``--algo x`` or ``--algo=x``; the last one wins, as in argparse)."""
-    value = None
-    for index, item in enumerate(argv):
-        for name in names:
-            if item == name and index + 1 < len(argv):
-                value = argv[index + 1]
-            elif item.startswith(name + "="):
-                value = item.split("=", 1)[1]
-    return value
+class _StrictParser(argparse.ArgumentParser):
+    """
+    argparse without prefix matching (``--alg`` is not ``--algo``), and an unknown flag named with the closest
+    known one. rl_zoo3's scripts build plain ``ArgumentParser``s; :func:`_strict_argparse` swaps this class in
+    while one of them runs.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs["allow_abbrev"] = False
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str) -> Any:
+        if message.startswith("unrecognized arguments:"):
+            known = [s for action in self._actions for s in action.option_strings]
+            hints = []
+            for item in message.split(":", 1)[1].split():
+                name = item.split("=", 1)[0]
+                close = difflib.get_close_matches(name, known, n=1) if name.startswith("-") else []
+                if close:
+                    hints.append(f"{name} (did you mean {close[0]}?)")
+            if hints:
+                message += "; unknown option " + ", ".join(hints)
+        super().error(message)
 
 
-def _check_algo(argv: list[str]) -> list[str]:
+# argparse with _StrictParser as its ArgumentParser (argparse's own classes keep using the real one).
+_STRICT_ARGPARSE = types.ModuleType("argparse")
+_STRICT_ARGPARSE.__dict__.update(vars(argparse))
+_STRICT_ARGPARSE.ArgumentParser = _StrictParser  # type: ignore[attr-defined]
+
+
+@contextlib.contextmanager
+def _strict_argparse() -> Iterator[None]:
+    """
+    While an rl_zoo3 script runs: its ``argparse`` is :data:`_STRICT_ARGPARSE`, in the rl_zoo3 modules loaded
+    (train, enjoy, plots) and for the scripts run as ``__main__`` (record_video, push_to_hub import it anew).
+    """
+    saved = sys.modules["argparse"]
+    patched = [
+        m for n, m in list(sys.modules.items()) if n.startswith("rl_zoo3") and getattr(m, "argparse", None) is argparse
+    ]
+    sys.modules["argparse"] = _STRICT_ARGPARSE
+    for module in patched:
+        module.argparse = _STRICT_ARGPARSE  # type: ignore[attr-defined]
+    try:
+        yield
+    finally:
+        sys.modules["argparse"] = saved
+        for module in patched:
+            module.argparse = argparse  # type: ignore[attr-defined]
+
+
+def _wrapper_parser(command: str) -> argparse.ArgumentParser:
+    """The options this wrapper reads itself (the rest goes to rl_zoo3, whose parser rejects what it lacks)."""
+    parser = _StrictParser(prog=f"python -m sb3_agdqn.zoo {command}", add_help=False)
+    parser.add_argument("--algo")
+    parser.add_argument("--env")
+    parser.add_argument("-tb", "--tensorboard-log")
+    parser.add_argument("--no-render", action="store_true")
+    return parser
+
+
+def _peek(argv: Sequence[str], command: str) -> argparse.Namespace:
+    """What the wrapper needs of rl_zoo3's options, parsed by argparse (rl_zoo3 parses them again)."""
+    known, _ = _wrapper_parser(command).parse_known_args(list(argv))
+    return known
+
+
+def _check_algo(argv: list[str], command: str = "train") -> list[str]:
     from rl_zoo3.utils import ALGOS
 
-    algo = _option(argv, "--algo")
+    algo = _peek(argv, command).algo
     if algo is None:
         return [*argv, "--algo", "agdqn"]  # rl_zoo3 would default to ppo
     if algo not in ALGOS:
@@ -345,27 +406,28 @@ def _check_algo(argv: list[str]) -> list[str]:
     return argv
 
 
-def _check_env(argv: list[str], default: str) -> None:
+def _check_env(argv: list[str], default: str, command: str = "train") -> None:
     import gymnasium as gym
 
-    env_id = _option(argv, "--env") or default
+    env_id = _peek(argv, command).env or default
     if env_id not in gym.envs.registry and _env_import_errors:
         problems = "; ".join(f"import {name} failed ({message})" for name, message in _env_import_errors.items())
         raise ZooConfigError(f"env {env_id!r} is not registered; {problems}")
 
 
 def _check_tensorboard(argv: list[str]) -> None:
-    if _option(argv, "-tb", "--tensorboard-log") and importlib.util.find_spec("tensorboard") is None:
+    if _peek(argv, "train").tensorboard_log and importlib.util.find_spec("tensorboard") is None:
         raise ZooConfigError("-tb/--tensorboard-log needs tensorboard (pip install tensorboard)")
 
 
-def _needs_no_render(argv: list[str]) -> bool:
+def _needs_no_render(argv: list[str], command: str = "enjoy") -> bool:
     """True when the env cannot render to a window (uav_env has only rgb_array): enjoy must not ask for 'human'."""
     import gymnasium as gym
 
-    if "--no-render" in argv:
+    options = _peek(argv, command)
+    if options.no_render:
         return False
-    env_id = _option(argv, "--env") or "CartPole-v1"
+    env_id = options.env or "CartPole-v1"
     if env_id not in gym.envs.registry:
         return False
     env = gym.make(env_id)
@@ -380,7 +442,8 @@ def _argv(argv: list[str]) -> Iterator[None]:
     saved = sys.argv
     sys.argv = argv
     try:
-        yield
+        with _strict_argparse():
+            yield
     finally:
         sys.argv = saved
 
@@ -399,17 +462,18 @@ def __getattr__(name: str) -> Any:
 
 
 def _pop_final_eval(argv: list[str]) -> tuple[list[str], int]:
-    """``argv`` without ``--final-eval N``, and N (0 without the option)."""
-    if "--final-eval" not in argv:
-        return argv, 0
-    index = argv.index("--final-eval")
+    """``argv`` without ``--final-eval N`` (or ``--final-eval=N``), and N (0 without the option)."""
+    parser = _StrictParser(prog="python -m sb3_agdqn.zoo train", add_help=False)
+    parser.add_argument("--final-eval", type=int, default=0, metavar="N")
     try:
-        episodes = int(argv[index + 1])
-    except (IndexError, ValueError):
+        known, rest = parser.parse_known_args(argv)
+    except SystemExit:
         raise ZooConfigError("--final-eval needs a number of episodes, e.g. --final-eval 100") from None
-    if episodes < 1:
-        raise ZooConfigError(f"--final-eval must be >= 1, got {episodes}")
-    return argv[:index] + argv[index + 2 :], episodes
+    if "--final-eval" in rest or any(item.startswith("--final-eval=") for item in rest):
+        raise ZooConfigError("--final-eval needs a number of episodes, e.g. --final-eval 100")
+    if known.final_eval < 0 or (known.final_eval == 0 and len(rest) != len(argv)):
+        raise ZooConfigError(f"--final-eval must be >= 1, got {known.final_eval}")
+    return rest, known.final_eval
 
 
 def train(argv: list[str]) -> None:
@@ -451,19 +515,106 @@ def enjoy(argv: list[str]) -> None:
         rl_zoo3.enjoy.enjoy()
 
 
+@contextlib.contextmanager
+def _small_buffer_algos() -> Iterator[None]:
+    """While a zoo script loads a model: our keys in ``rl_zoo3.utils.ALGOS`` load with the smallest buffer."""
+    from rl_zoo3.utils import ALGOS
+
+    saved = {key: ALGOS[key] for key in ALGO_KEYS}
+    ALGOS.update({key: _SmallBufferLoader(AGDQN) for key in ALGO_KEYS})  # type: ignore[misc]
+    try:
+        yield
+    finally:
+        ALGOS.update(saved)
+
+
+def _run_script(module: str, command: str, argv: list[str]) -> None:
+    """Run one of rl_zoo3's ``if __name__ == "__main__"`` scripts (record_video, push_to_hub) with ``argv``."""
+    import runpy
+
+    with _argv([f"python -m sb3_agdqn.zoo {command}", *argv]), _small_buffer_algos():
+        runpy.run_module(module, run_name="__main__", alter_sys=False)
+
+
+def record_video(argv: list[str]) -> None:
+    """
+    ``rl_zoo3.record_video`` (a video of a saved agent, ``<log>/videos/``) with the sb3_agdqn keys.
+
+    :param argv: rl_zoo3.record_video's arguments
+    """
+    if importlib.util.find_spec("moviepy") is None:
+        raise ZooConfigError("record_video needs moviepy (SB3's VecVideoRecorder): pip install moviepy")
+    argv = _check_algo(argv, "record_video")
+    _check_env(argv, "CartPole-v1", "record_video")
+    _run_script("rl_zoo3.record_video", "record_video", argv)
+
+
+def patch_hub_integration() -> None:
+    """
+    rl_zoo3 2.9.2's ``push_to_hub`` imports ``generate_metadata`` from ``huggingface_sb3.push_to_hub``, which
+    sb3-team-hf-integration 3.x calls ``_generate_metadata`` (and returns as ``ModelCardData``): ``import
+    rl_zoo3.push_to_hub`` fails. Provide the old name, returning the dict rl_zoo3 expects (idempotent).
+    """
+    # the package's push_to_hub *function* shadows the submodule of that name: import the module itself
+    hf_push = importlib.import_module("huggingface_sb3.push_to_hub")
+    if hasattr(hf_push, "generate_metadata") or not hasattr(hf_push, "_generate_metadata"):
+        return
+
+    def generate_metadata(model_name: str, env_id: str, mean_reward: float, std_reward: float) -> dict[str, Any]:
+        return hf_push._generate_metadata(model_name, env_id, mean_reward, std_reward).to_dict()
+
+    hf_push.generate_metadata = generate_metadata  # type: ignore[attr-defined]
+
+
+def push_to_hub(argv: list[str]) -> None:
+    """
+    ``rl_zoo3.push_to_hub`` (evaluate, model card, video, upload to the Hugging Face Hub) with the sb3_agdqn keys.
+
+    :param argv: rl_zoo3.push_to_hub's arguments (``--algo``, ``--env``, ``-f``, ``-orga``, ...)
+    """
+    argv = _check_algo(argv, "push_to_hub")
+    _check_env(argv, "CartPole-v1", "push_to_hub")
+    patch_hub_integration()
+    _run_script("rl_zoo3.push_to_hub", "push_to_hub", argv)
+
+
+def plots(command: str, argv: list[str]) -> None:
+    """
+    rl_zoo3's plot scripts: ``plot_train`` (training curves from the monitor files), ``all_plots`` (evaluation
+    curves from ``evaluations.npz``), ``plot_from_file`` (from all_plots' saved results).
+
+    :param command: one of :data:`PLOT_COMMANDS`
+    :param argv: the script's arguments
+    """
+    from rl_zoo3.plots import all_plots, plot_from_file, plot_train
+
+    script = {"plot_train": plot_train, "all_plots": all_plots, "plot_from_file": plot_from_file}[command]
+    with _argv([f"python -m sb3_agdqn.zoo {command}", *argv]):
+        script()
+
+
+PLOT_COMMANDS = ("plot_train", "all_plots", "plot_from_file")
+COMMANDS = ("train", "enjoy", "optimize", "record_video", "push_to_hub", *PLOT_COMMANDS)
+
 USAGE = f"""usage: python -m sb3_agdqn.zoo {{{",".join(COMMANDS)}}} [rl_zoo3 options]
 
-  train     rl_zoo3.train  (e.g. --algo agdqn --env UAVObstacleAvoidanceSmall-v0 -P)
-  enjoy     rl_zoo3.enjoy  (e.g. --algo agdqn --env UAVObstacleAvoidanceSmall-v0 -f logs/ --no-render)
-  optimize  rl_zoo3.train -optimize (Optuna; e.g. --n-trials 10 -n 20000)
+  train           rl_zoo3.train  (e.g. --algo agdqn --env UAVObstacleAvoidanceSmall-v0 -P); also --final-eval N
+  enjoy           rl_zoo3.enjoy  (e.g. --algo agdqn --env UAVObstacleAvoidanceSmall-v0 -f logs/ --no-render)
+  optimize        rl_zoo3.train -optimize (Optuna; e.g. --n-trials 10 -n 20000)
+  record_video    rl_zoo3.record_video (e.g. --algo agdqn --env UAVObstacleAvoidanceSmall-v0 -f logs/ -n 200)
+  push_to_hub     rl_zoo3.push_to_hub (e.g. --algo agdqn --env UAVObstacleAvoidanceSmall-v0 -f logs/ -orga ME)
+  plot_train      rl_zoo3.plots.plot_train (e.g. -a agdqn -e UAVObstacleAvoidanceSmall -f logs/)
+  all_plots       rl_zoo3.plots.all_plots (e.g. -a agdqn ddqn -e UAVObstacleAvoidanceSmall -f logs/ --no-display)
+  plot_from_file  rl_zoo3.plots.plot_from_file
 
 Algorithm keys: {", ".join(f"{key} ({policy})" for key, policy in ALGO_DEFAULT_POLICY.items())}.
-Configs: zoo_configs/<key>.yml unless -conf is given. `<command> -h` lists rl_zoo3's options."""
+Configs: zoo_configs/<key>.yml unless -conf is given. `<command> -h` lists rl_zoo3's options.
+Options are parsed by argparse without prefix matching: --alg is not --algo; --opt=value works."""
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     """
-    Command-line entry: ``python -m sb3_agdqn.zoo train|enjoy|optimize ...``.
+    Command-line entry: ``python -m sb3_agdqn.zoo <command> ...`` (see :data:`USAGE`).
 
     :param argv: arguments without the program name (default: ``sys.argv[1:]``)
     """
@@ -481,8 +632,14 @@ def main(argv: Sequence[str] | None = None) -> None:
             train(rest)
         elif command == "enjoy":
             enjoy(rest)
-        else:
+        elif command == "optimize":
             train([*rest, "-optimize"])
+        elif command == "record_video":
+            record_video(rest)
+        elif command == "push_to_hub":
+            push_to_hub(rest)
+        else:
+            plots(command, rest)
     except ZooConfigError as error:
         raise SystemExit(f"error: {error}") from None
 

@@ -3,6 +3,8 @@
 # Sources: "Table 1" = the paper's Table 1; "CPU budget" = chosen so the run fits a 2-core CPU in about
 # 30 minutes (first guess, to be tuned); "not in the paper" = the paper does not give it (our choice).
 # policy_kwargs strings may use nn, th, np, sb3_agdqn and stable_baselines3 (sb3_agdqn.zoo evaluates them).
+# Plain rl_zoo3 keys only (rl_zoo3.train loads these files too): the --eval-freq env of sb3_agdqn.zoo flies the
+# unseen layouts (layout_split: eval) of the UAV ids; with rl_zoo3.train pass --eval-env-kwargs (docs/zoo.md).
 
 # The paper's setting (Table 1) at 227x227x3: a GPU-sized job (the 32,768-frame buffer alone is ~5 GB of RAM).
 UAVObstacleAvoidance-v0:
@@ -25,8 +27,6 @@ UAVObstacleAvoidance-v0:
   sequence_length: 8             # not in the paper (R2D2-style stored state; episodes last <= 20 steps)
   burn_in: 2                     # not in the paper
   start_state: stored            # not in the paper
-  eval_env_kwargs:               # sb3_agdqn.zoo extension: --eval-freq evaluates on unseen layouts
-    layout_split: eval
   callback:
     # the paper's metrics, discounted with its gamma 0.999 whatever the training gamma
     - sb3_agdqn.common.callbacks.EpisodeMetricsCallback:
@@ -61,8 +61,6 @@ UAVObstacleAvoidanceSmall-v0: &uav_small
   sequence_length: 8             # not in the paper
   burn_in: 2                     # not in the paper
   start_state: stored            # not in the paper
-  eval_env_kwargs:
-    layout_split: eval
   callback:
     - sb3_agdqn.common.callbacks.EpisodeMetricsCallback:
         gamma: 0.999
