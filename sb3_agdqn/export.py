@@ -302,6 +302,7 @@ def load_q_net(path: str | Path) -> RecurrentQNetwork:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m sb3_agdqn.export",
+        allow_abbrev=False,  # no prefix matching: --mod is not --model
         description="Export a trained AGDQN policy (one decision step, explicit recurrent state) to ONNX or "
         "TorchScript; writes the initial state (<out>.initial_state.npz) and the I/O description (<out>.json) "
         "beside it.",

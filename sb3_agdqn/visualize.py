@@ -281,6 +281,7 @@ def _make_env(env_id: str, env_kwargs: dict[str, Any], layout_split: str) -> gym
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m sb3_agdqn.visualize",
+        allow_abbrev=False,  # no prefix matching: --mod is not --model
         description="Write a GIF/MP4 of an AGDQN agent's episodes: camera with glimpses or attention, "
         "Q-values, top-down map.",
     )

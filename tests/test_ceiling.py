@@ -85,7 +85,7 @@ def test_bad_specs_are_named(kwargs, message):
 
 @pytest.mark.parametrize(("argv", "message"), [
     (["ceiling", "--encoders", "resnet"], "unknown encoder 'resnet'"),
-    (["ceiling", "--env-set", "fov"], "--env-set expects key=value"),
+    (["ceiling", "--env-set", "fov"], "--env-set expects key:value"),
     (["ceiling-report", "--out", "MISSING"], "does not exist"),
 ])
 def test_ceiling_cli_errors(argv, message, capsys, tmp_path):

@@ -4,14 +4,16 @@ Command line of the experiments::
     python -m sb3_agdqn.experiments list    [--study comparison] [--image-size 48]
     python -m sb3_agdqn.experiments compare --study comparison --seeds 0 1 2 --workers 2 [--algos agdqn ddqn]
                                             [--steps 50000] [--eval-freq 2500] [--eval-episodes 20]
-                                            [--image-size 64] [--set learning_starts=2000] [--out DIR]
+                                            [--image-size 64] [--set learning_starts:2000] [--out DIR]
     python -m sb3_agdqn.experiments report  --study comparison [--out DIR] [--thresholds 0.5 0.9]
     python -m sb3_agdqn.experiments failures --study comparison [--out DIR] [--episodes 100]
     python -m sb3_agdqn.experiments ceiling --encoders drqn cnn --seeds 0 1 2 [--env-set fov=120] [--out DIR]
                                             [--iterations 6] [--layouts 250] [--grad-steps 250] [--workers 2]
     python -m sb3_agdqn.experiments ceiling-report --out DIR
+    python -m sb3_agdqn.experiments export-zoo --study comparison [--out DIR] --to ZOO_LOGS [--copy]
 
-``--out`` defaults to ``docs/results/<study>``; runs live in ``<out>/runs/<algo>/seed_<k>/``.
+``--out`` defaults to ``docs/results/<study>``; runs live in ``<out>/runs/<algo>/seed_<k>/``. Overrides use the
+zoo's ``key:value`` syntax (``key=value`` is a deprecated alias). Options are never matched by prefix.
 """
 
 import argparse
@@ -19,6 +21,7 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import torch as th
 
@@ -27,6 +30,7 @@ from sb3_agdqn.experiments.failures import failures_markdown, study_failures
 from sb3_agdqn.experiments.report import ReportError, make_report
 from sb3_agdqn.experiments.runs import RunSpecMismatch, run_study
 from sb3_agdqn.experiments.studies import DEFAULT_ENV_ID, STUDIES, StudyError, build_specs, describe, parse_set
+from sb3_agdqn.experiments.zoo_layout import ExportError, export_zoo
 
 
 def _positive(text: str) -> int:
@@ -42,11 +46,19 @@ def _study(text: str) -> str:
     return text
 
 
+class StrictParser(argparse.ArgumentParser):
+    """argparse without prefix matching (``--eval`` is not ``--eval-freq``), for the subcommands too."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs["allow_abbrev"] = False
+        super().__init__(*args, **kwargs)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``compare`` / ``report`` / ``list`` parser."""
-    parser = argparse.ArgumentParser(prog="python -m sb3_agdqn.experiments", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    commands = parser.add_subparsers(dest="command", required=True)
+    parser = StrictParser(prog="python -m sb3_agdqn.experiments", description=__doc__,
+                          formatter_class=argparse.RawDescriptionHelpFormatter)
+    commands = parser.add_subparsers(dest="command", required=True)  # subcommands: StrictParser too
 
     compare = commands.add_parser("compare", help="train the runs of a study (resumable)")
     compare.add_argument("--study", type=_study, default="comparison", help=f"one of {', '.join(STUDIES)}")
@@ -59,8 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
                          help="env steps between checkpoints (default: about a quarter of the budget)")
     compare.add_argument("--image-size", type=_positive, help="image side (glimpses rescale, keeping the coverage)")
     compare.add_argument("--env", default=DEFAULT_ENV_ID, help="env id (and zoo YAML entry)")
-    compare.add_argument("--set", nargs="+", default=[], metavar="[ALGO.]KEY=VALUE",
-                         help="hyperparameter overrides (YAML values), for all algorithms having KEY or one")
+    compare.add_argument("--set", nargs="+", default=[], metavar="[ALGO.]KEY:VALUE",
+                         help="hyperparameter overrides (YAML values), for all algorithms having KEY or one "
+                              "(KEY=VALUE: deprecated)")
     compare.add_argument("--workers", type=_positive, default=1, help="parallel runs (processes, at most the cores)")
     compare.add_argument("--out", type=Path, help="study folder (default docs/results/<study>)")
     compare.add_argument("--keep-buffers", action="store_true", help="keep the replay buffers of finished runs")
@@ -86,8 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
     ceiling.add_argument("--encoders", nargs="+", default=list(ENCODERS), help=f"from {', '.join(ENCODERS)}")
     ceiling.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ceiling.add_argument("--env", default=DEFAULT_ENV_ID, help="env id (and zoo YAML entry)")
-    ceiling.add_argument("--env-set", nargs="+", default=[], metavar="KEY=VALUE",
-                         help="env keyword arguments on top of the zoo entry's (YAML values): the task variant")
+    ceiling.add_argument("--env-set", nargs="+", default=[], metavar="KEY:VALUE",
+                         help="env keyword arguments on top of the zoo entry's (YAML values): the task variant "
+                              "(KEY=VALUE: deprecated)")
     ceiling.add_argument("--iterations", type=_positive, default=6, help="DAgger iterations")
     ceiling.add_argument("--layouts", type=_positive, default=250, help="train layouts flown per iteration")
     ceiling.add_argument("--grad-steps", type=_positive, default=250, help="gradient steps per iteration")
@@ -96,6 +110,13 @@ def build_parser() -> argparse.ArgumentParser:
     ceiling.add_argument("--out", type=Path, default=Path("docs/results/ceiling"), help="output folder")
     ceiling_report = commands.add_parser("ceiling-report", help="table and summary.json of a ceiling folder")
     ceiling_report.add_argument("--out", type=Path, default=Path("docs/results/ceiling"))
+
+    export = commands.add_parser("export-zoo", help="the runs in the RL Zoo's layout (rl_zoo3 all_plots, rliable)")
+    export.add_argument("--study", type=_study, default="comparison")
+    export.add_argument("--out", type=Path, help="study folder (default docs/results/<study>)")
+    export.add_argument("--runs", type=Path, help="runs folder (default <out>/runs)")
+    export.add_argument("--to", type=Path, required=True, help="zoo log folder: <to>/<algo>/<env>_<seed>/")
+    export.add_argument("--copy", action="store_true", help="copy the files instead of symlinking them")
 
     listing = commands.add_parser("list", help="the studies, their algorithms and configs")
     listing.add_argument("--study", type=_study, help="one study (default: all)")
@@ -140,6 +161,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{len(results) - len(failed)}/{len(results)} runs done; report: "
                   f"python -m sb3_agdqn.experiments report --study {args.study} --out {out}")
             return 1 if failed else 0
+        if args.command == "export-zoo":
+            written = export_zoo(args.runs or out / "runs", args.to, copy=args.copy)
+            names = sorted({path.parent.name for path in written})
+            env_ids = sorted({path.name.rsplit("_", 1)[0] for path in written})
+            print(f"wrote {len(written)} runs to {args.to}; plot them with: python -m sb3_agdqn.zoo all_plots "
+                  f"-f {args.to} -a {' '.join(names)} -e {' '.join(env_ids)} --no-display")
+            return 0
         if args.command == "failures":
             th.set_num_threads(1)  # batch-1 inference; more threads spin against training runs beside it
             result = study_failures(out, n_episodes=args.episodes, runs_root=args.runs)
@@ -150,7 +178,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                               with_anchors=not args.no_anchors)
         print(f"wrote {out / 'results.md'}, {out / 'summary.json'} and {', '.join(summary['figures'])}")
         return 0
-    except (StudyError, ReportError, RunSpecMismatch, CeilingError, ValueError) as error:
+    except (StudyError, ReportError, RunSpecMismatch, CeilingError, ExportError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
 

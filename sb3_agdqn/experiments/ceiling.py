@@ -26,6 +26,7 @@ from sb3_agdqn.agdqn.agdqn import AGDQN
 from sb3_agdqn.common.policies import RecurrentQPolicy
 from sb3_agdqn.common.uav import EPISODE_OUTCOMES, episode_outcome
 from sb3_agdqn.experiments.envs import import_env_packages
+from sb3_agdqn.experiments.overrides import split_key_value
 from sb3_agdqn.experiments.runs import write_json
 from sb3_agdqn.experiments.stats import stratified_bootstrap_ci
 from sb3_agdqn.experiments.studies import DEFAULT_ENV_ID, load_entry
@@ -254,15 +255,14 @@ def summarize(out_dir: Path) -> dict[str, Any]:
 
 
 def parse_env_set(values: list[str]) -> dict[str, Any]:
-    """``--env-set key=value`` items (YAML values) -> env keyword arguments."""
-    import yaml
-
+    """``--env-set key:value`` items (YAML values; ``key=value`` is deprecated) -> env keyword arguments."""
     out: dict[str, Any] = {}
     for item in values:
-        key, sep, text = item.partition("=")
-        if not sep or not key:
-            raise CeilingError(f"--env-set expects key=value, got {item!r}")
-        out[key] = yaml.safe_load(text)
+        try:
+            key, value = split_key_value(item, "--env-set")
+        except ValueError as error:
+            raise CeilingError(str(error)) from None
+        out[key] = value
     return out
 
 

@@ -5,6 +5,7 @@ A run folder ``<runs>/<name>/seed_<seed>/`` holds:
 
 - ``spec.json``: the run spec (a rerun with a different spec, other than a longer budget, is refused);
 - ``curve.csv``: one row per evaluation on the unseen layouts (see :data:`CURVE_COLUMNS`);
+- ``evaluations.npz``: the same evaluations per episode, in SB3 ``EvalCallback``'s format (:func:`write_evaluations`);
 - ``checkpoint.json`` and ``checkpoint_<steps>/``: the latest checkpoint (``model.zip``, ``replay_buffer.pkl``);
 - ``final.json``: written last, when the run has its full budget (the "finished" marker), with ``model.zip``.
 
@@ -52,6 +53,7 @@ ALGORITHM_CLASSES: dict[str, str] = {
 CURVE_COLUMNS = ("eval_step", "timesteps", "train_wall_s", "wall_s", "discounted_return", "return",
                  "success_rate", "flight_distance", "collision_rate", "length")
 FINAL_MARKER = "final.json"
+EVALUATIONS = "evaluations.npz"  # SB3 EvalCallback's format (rl_zoo3 all_plots, rliable)
 POINTER = "checkpoint.json"
 # Spec fields a rerun may change without starting over: a longer budget extends a run.
 MUTABLE_FIELDS = ("n_timesteps", "checkpoint_freq", "label", "config_source")
@@ -191,6 +193,43 @@ def write_curve(path: Path, rows: Sequence[dict[str, float]]) -> None:
     atomic_write_text(path, "\n".join(lines) + "\n")
 
 
+def write_evaluations(path: Path, timesteps: Sequence[float], episodes: dict[str, np.ndarray]) -> None:
+    """
+    Append the latest evaluation to ``evaluations.npz`` in the format of SB3's ``EvalCallback`` (what
+    rl_zoo3's ``all_plots`` and rliable read): ``timesteps`` ``(n_evals,)``, ``results`` and ``ep_lengths``
+    ``(n_evals, n_episodes)``, and ``successes`` when every episode reported ``is_success``. The file holds one
+    entry per ``curve.csv`` row: entries of evaluations a resume dropped are left out.
+
+    :param path: the run's ``evaluations.npz``
+    :param timesteps: ``timesteps`` of the curve rows, the latest (the one ``episodes`` belongs to) last
+    :param episodes: :func:`~sb3_agdqn.common.evaluation.evaluate_episodes`' arrays of the latest evaluation
+    """
+    path = Path(path)
+    earlier = {float(t) for t in timesteps[:-1]}
+    data: dict[str, list[np.ndarray]] = {"timesteps": [], "results": [], "ep_lengths": [], "successes": []}
+    with_successes = True
+    if path.is_file():
+        with np.load(path) as old:
+            keep = [i for i, t in enumerate(old["timesteps"]) if float(t) in earlier]
+            for key in ("timesteps", "results", "ep_lengths"):
+                data[key] = [old[key][i] for i in keep]
+            with_successes = "successes" in old.files or not keep
+            data["successes"] = [old["successes"][i] for i in keep] if "successes" in old.files else []
+    success = np.asarray(episodes["success"], dtype=np.float64)
+    data["timesteps"].append(np.asarray(int(timesteps[-1])))
+    data["results"].append(np.asarray(episodes["returns"], dtype=np.float64))
+    data["ep_lengths"].append(np.asarray(episodes["lengths"], dtype=np.int64))
+    with_successes = with_successes and not np.isnan(success).any()
+    data["successes"].append(success > 0.5)
+    arrays = {key: np.stack(values) for key, values in data.items() if key != "successes" or with_successes}
+
+    def save(tmp: Path) -> None:
+        with open(tmp, "wb") as file:  # a file object: np.savez would add .npz to the temporary name
+            np.savez(file, **arrays)  # type: ignore[arg-type]
+
+    atomic_write(path, save)
+
+
 def _isnan(value: Any) -> bool:
     return value is None or (isinstance(value, float) and math.isnan(value))
 
@@ -311,6 +350,7 @@ class _Run:
             **{key: means[key] for key in CURVE_COLUMNS[4:]},  # the metric columns
         )
         self.rows.append(row)
+        write_evaluations(self.dir / EVALUATIONS, [r["timesteps"] for r in self.rows], episodes)
         write_curve(self.dir / "curve.csv", self.rows)
         self.next_eval = freq * (t // freq + 1)
         self.overhead_s += time.perf_counter() - start

@@ -36,6 +36,7 @@ from typing import Any
 import gymnasium as gym
 
 from sb3_agdqn.experiments.envs import import_env_packages
+from sb3_agdqn.experiments.overrides import split_key_value
 from sb3_agdqn.experiments.runs import ALGORITHM_CLASSES, RunSpec, algorithm_class
 
 DEFAULT_ENV_ID = "UAVObstacleAvoidanceSmall-v0"
@@ -284,20 +285,20 @@ def _default_image_size(env_id: str, env_kwargs: dict[str, Any]) -> int | None:
 
 def parse_set(values: Sequence[str]) -> dict[str, dict[str, Any]]:
     """
-    ``--set`` overrides: ``key=value`` (every algorithm that has ``key``) or ``name.key=value`` (one
+    ``--set`` overrides: ``key:value`` (every algorithm that has ``key``) or ``name.key:value`` (one
     algorithm of the study); values are YAML (``1000``, ``true``, ``[64, 64]``, ``{dueling: true}``).
+    ``key=value`` is the deprecated spelling (a FutureWarning).
 
     :return: ``{name or "*": {key: value}}``
     """
-    import yaml
-
     out: dict[str, dict[str, Any]] = {}
     for item in values:
-        key, sep, text = item.partition("=")
-        if not sep or not key:
-            raise StudyError(f"--set expects key=value or algo.key=value, got {item!r}")
+        try:
+            key, value = split_key_value(item, "--set")
+        except ValueError as error:
+            raise StudyError(f"{error} (algo.key:value for one algorithm)") from None
         target, _, key = key.rpartition(".")
-        out.setdefault(target or "*", {})[key] = yaml.safe_load(text)
+        out.setdefault(target or "*", {})[key] = value
     return out
 
 
