@@ -104,3 +104,31 @@ def test_hub_model_card_and_config_offline(tmp_path):
     assert readme.startswith("---") and "UAVObstacleAvoidanceSmall-v0" in readme and "mean_reward" in readme
     header = yaml.safe_load(readme.split("---")[1])
     assert "UAVObstacleAvoidanceSmall-v0" in header["tags"] and header["model-index"][0]["name"] == "AGDQN"
+
+
+@pytest.mark.parametrize("env_id", ["CartPoleNoVelocity-v1", "UAVObstacleAvoidanceSmall-v0"])
+def test_rl_zoo3_own_train_function(env_id, tmp_path, monkeypatch):
+    """rl_zoo3.train.train() itself (its parser and ExperimentManager), the keys registered as in docs/zoo.md."""
+    if env_id.startswith("UAV") and not HAS_UAV:
+        pytest.skip("uav_env is not importable")
+    import rl_zoo3.exp_manager
+    import rl_zoo3.train
+    from stable_baselines3.common.callbacks import EvalCallback
+
+    # undo what sb3_agdqn.zoo may have patched in this test session: upstream classes only
+    monkeypatch.setattr(rl_zoo3.train, "ExperimentManager", ExperimentManager)
+    monkeypatch.setattr(rl_zoo3.exp_manager, "EvalCallback", EvalCallback)
+    small = env_id.startswith("UAV")
+    env_kwargs = ["--env-kwargs", "image_size:36", "n_obstacles:10"] if small else []
+    eval_kwargs = ["--eval-env-kwargs", "image_size:36", "n_obstacles:10", "layout_split:'eval'"] if small else []
+    argv = ["rl_zoo3.train", "--algo", "drqn", "--env", env_id, "-conf", str(zoo.default_config("drqn")),
+            "-n", "100", "-f", str(tmp_path / "logs"), "--seed", "0", "--num-threads", "1", "--eval-freq", "50",
+            "--eval-episodes", "1", "-params", "learning_starts:40", "buffer_size:200", "batch_size:4",
+            *env_kwargs, *eval_kwargs]  # fmt: skip
+    monkeypatch.setattr("sys.argv", argv)
+    rl_zoo3.train.train()
+    run = tmp_path / "logs" / "drqn" / f"{env_id}_1"
+    assert (run / f"{env_id}.zip").is_file() and np.load(run / "evaluations.npz")["results"].shape == (2, 1)
+    saved = yaml.load((run / env_id / "args.yml").read_text(), Loader=yaml.UnsafeLoader)
+    if small:
+        assert saved["eval_env_kwargs"]["layout_split"] == "eval"
