@@ -95,3 +95,16 @@ def test_record_video_and_plots(tmp_path, monkeypatch, capsys):
     assert "CartPoleNoVelocity" in out
     assert Path(str(tmp_path / "results") + ".pkl").is_file()
     assert np.load(run / "evaluations.npz")["results"].shape == (2, 2)
+
+
+def test_push_to_hub_parses_with_the_keys(capsys):
+    """The upload needs the network; its script imports (after the hub shim) and knows the keys."""
+    pytest.importorskip("huggingface_sb3")
+    with pytest.raises(SystemExit) as raised:
+        zoo.main(["push_to_hub", "--algo", "drqn", "--env", CARTPOLE_NO_VELOCITY_ID, "-h"])
+    assert raised.value.code == 0
+    out = capsys.readouterr().out
+    assert "--organization" in out and "drqn" in out
+    message = error_of(["push_to_hub", "--algo", "drqn", "--env", CARTPOLE_NO_VELOCITY_ID, "-f", "logs",
+                        "-orga", "me", "--repo", "x"], capsys)  # fmt: skip
+    assert "--repo" in message and "did you mean --repo-name?" in message
