@@ -335,6 +335,14 @@ class _StrictParser(argparse.ArgumentParser):
         kwargs["allow_abbrev"] = False
         super().__init__(*args, **kwargs)
 
+    def _get_option_tuples(self, option_string: str) -> Any:
+        # Python < 3.12 still matches single-dash long options by prefix with allow_abbrev=False (`-param` for
+        # rl_zoo3's `-params`, `-t` for `-tb`): keep only a short option with its value attached (`-n300`).
+        found = super()._get_option_tuples(option_string)
+        if option_string[:1] in self.prefix_chars and option_string[1:2] not in self.prefix_chars:
+            found = [match for match in found if match[1] == option_string[:2]]
+        return found
+
     def error(self, message: str) -> Any:
         if message.startswith("unrecognized arguments:"):
             known = [s for action in self._actions for s in action.option_strings]

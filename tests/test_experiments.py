@@ -168,7 +168,7 @@ def test_bad_arguments_give_clear_errors(capsys, tmp_path):
     with pytest.raises(StudyError, match=r"unknown algorithm\(s\) \['ppo'\] .*choose from agdqn, darqn"):
         build_specs("comparison", algos=["ppo"])
     with pytest.raises(StudyError, match="has no argument 'bogus'"):
-        build_specs("comparison", algos=["ddqn"], overrides=parse_set(["ddqn.bogus=1"]))
+        build_specs("comparison", algos=["ddqn"], overrides=parse_set(["ddqn.bogus:1"]))
     with pytest.raises(StudyError, match="key=value"):
         parse_set(["learning_starts"])
     assert main(["compare", "--study", "comparison", "--algos", "nope", "--out", str(tmp_path)]) == 2

@@ -33,6 +33,11 @@ def test_unknown_flag_is_named(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     message = error_of(["train", "--algo", "drqn", "--env", CARTPOLE_NO_VELOCITY_ID, "--n-timestep", "10"], capsys)
     assert "unrecognized arguments: --n-timestep" in message and "--n-timesteps" in message
+    # single-dash long options too (Python 3.11's allow_abbrev=False still matched `-param` to `-params`)
+    message = error_of(["train", "--algo", "drqn", "--env", CARTPOLE_NO_VELOCITY_ID, "-param", "gamma:0.9"], capsys)
+    assert "unrecognized arguments: -param gamma:0.9" in message and "did you mean -params?" in message
+    message = error_of(["train", "--algo", "drqn", "--env", CARTPOLE_NO_VELOCITY_ID, "-t", "runs"], capsys)
+    assert "unrecognized arguments: -t runs" in message
     message = error_of(["enjoy", "--algo", "drqn", "--env", CARTPOLE_NO_VELOCITY_ID, "--no-rendr"], capsys)
     assert "--no-rendr" in message and "did you mean --no-render?" in message
 
