@@ -8,7 +8,6 @@ fails at import), so these ~40 lines replace it; the definitions follow rliable'
 task (stratified) and takes percentiles of the statistic.
 """
 
-import math
 from collections.abc import Callable
 
 import numpy as np
@@ -156,13 +155,12 @@ def probability_of_improvement(x: np.ndarray | list[float], y: np.ndarray | list
 def mcnemar_exact_p(b: int, c: int) -> float:
     """
     Two-sided exact McNemar test of paired successes: ``b`` episodes only the first policy finished, ``c`` only
-    the second; the p-value of ``min(b, c)`` or fewer under Binomial(b + c, 1/2), doubled (1.0 when b + c = 0).
+    the second; scipy's exact binomial test of ``min(b, c)`` successes in ``b + c`` trials at 1/2 (1.0 when
+    b + c = 0). scipy comes with the ``[zoo]`` and ``[experiments]`` extras.
 
     :param b: discordant pairs won by the first policy
     :param c: discordant pairs won by the second
     """
-    n = b + c
-    if n == 0:
-        return 1.0
-    tail = sum(math.comb(n, k) for k in range(min(b, c) + 1)) / 2**n
-    return float(min(1.0, 2 * tail))
+    from scipy.stats import binomtest  # lazily: the rest of this module needs numpy only
+
+    return 1.0 if b + c == 0 else float(binomtest(min(b, c), b + c, 0.5).pvalue)
