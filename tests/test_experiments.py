@@ -177,11 +177,14 @@ def test_every_run_of_a_study_flies_the_same_env(tmp_path):
     specs = build_specs("comparison", seeds=[0])
     envs = {spec.name: spec.env_kwargs for spec in specs}
     # RecurrentPPO has no YAML: it gets the study's env (AG-DQN's entry), not the env's defaults.
-    assert all(kwargs == envs["agdqn"] for kwargs in envs.values()) and envs["ppo_lstm"]["n_obstacles"] == 10
+    study_obstacles = envs["agdqn"]["n_obstacles"]
+    assert all(kwargs == envs["agdqn"] for kwargs in envs.values()) and envs["ppo_lstm"]["n_obstacles"] == study_obstacles
     config_dir = tmp_path / "conf"
     shutil.copytree(REPO_CONFIG_DIR, config_dir)
     drqn = config_dir / "drqn.yml"
-    drqn.write_text(drqn.read_text().replace("n_obstacles: 10", "n_obstacles: 14"))
+    text = drqn.read_text()
+    assert f"n_obstacles: {study_obstacles} " in text
+    drqn.write_text(text.replace(f"n_obstacles: {study_obstacles} ", "n_obstacles: 14 "))
     with pytest.raises(StudyError, match=r"drqn .*every run of a study must fly the same env"):
         build_specs("comparison", seeds=[0], config_dir=config_dir)
 
