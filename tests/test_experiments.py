@@ -178,7 +178,8 @@ def test_every_run_of_a_study_flies_the_same_env(tmp_path):
     envs = {spec.name: spec.env_kwargs for spec in specs}
     # RecurrentPPO has no YAML: it gets the study's env (AG-DQN's entry), not the env's defaults.
     study_obstacles = envs["agdqn"]["n_obstacles"]
-    assert all(kwargs == envs["agdqn"] for kwargs in envs.values()) and envs["ppo_lstm"]["n_obstacles"] == study_obstacles
+    assert all(kwargs == envs["agdqn"] for kwargs in envs.values())
+    assert envs["ppo_lstm"]["n_obstacles"] == study_obstacles
     config_dir = tmp_path / "conf"
     shutil.copytree(REPO_CONFIG_DIR, config_dir)
     drqn = config_dir / "drqn.yml"
