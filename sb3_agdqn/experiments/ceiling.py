@@ -245,11 +245,13 @@ def summarize(out_dir: Path) -> dict[str, Any]:
     summary = {"env_kwargs": json.loads(envs.pop()), "encoders": rows}
     write_json(out_dir / "summary.json", summary)
     lines = [f"Imitation ceiling, env kwargs {summary['env_kwargs']}", "",
-             "| encoder | final success (mean [95% CI]) | per seed | DAgger iterations | labelled states | time per run |",
+             "| encoder | final success (mean [95% CI]) | per seed | DAgger iterations | labelled states "
+             "| time per run |",
              "| --- | --- | --- | --- | --- | --- |"]
     for row in rows.values():
         lines.append(f"| {row['label']} | {row['mean']:.2f} [{row['ci95'][0]:.2f}, {row['ci95'][1]:.2f}] | "
-                     f"{', '.join(f'{s:.2f}' for s in row['success'])} | {row['iterations']} | {row['labelled_states']} | "
+                     f"{', '.join(f'{s:.2f}' for s in row['success'])} | {row['iterations']} | "
+                     f"{row['labelled_states']} | "
                      f"{row['time_s']:.0f} s |")
     (out_dir / "results.md").write_text("\n".join(lines) + "\n")
     return summary
