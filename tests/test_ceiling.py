@@ -115,3 +115,9 @@ def test_chase_camera_sees_more_than_the_eye_camera_and_bad_values_are_named():
     for key, value in (("camera_height", 2.0), ("camera_back", -1), ("camera_pitch", 90)):
         with pytest.raises(ValueError, match=key):
             gym.make("UAVObstacleAvoidanceSmall-v0", image_size=32, **{key: value})
+
+
+def test_policy_overrides_reach_the_imitated_policy():
+    spec = _spec("agdqn", policy_overrides={"remedies": ["centre"]})
+    assert tuple(Imitation(spec).policy.remedies) == ("centre",)
+    assert main(["ceiling", "--policy-set", "nonsense"]) == 2

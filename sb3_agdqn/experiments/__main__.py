@@ -102,6 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
     ceiling.add_argument("--env-set", nargs="+", default=[], metavar="KEY:VALUE",
                          help="env keyword arguments on top of the zoo entry's (YAML values): the task variant "
                               "(KEY=VALUE: deprecated)")
+    ceiling.add_argument("--policy-set", nargs="+", default=[], metavar="KEY:VALUE",
+                         help="policy keyword arguments on top of the zoo entry's (YAML values)")
     ceiling.add_argument("--iterations", type=_positive, default=6, help="DAgger iterations")
     ceiling.add_argument("--layouts", type=_positive, default=250, help="train layouts flown per iteration")
     ceiling.add_argument("--grad-steps", type=_positive, default=250, help="gradient steps per iteration")
@@ -135,6 +137,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         if args.command == "ceiling":
             ceiling_specs = [CeilingSpec(encoder=e, seed=s, env_id=args.env, env_overrides=parse_env_set(args.env_set),
+                                         policy_overrides=parse_env_set(args.policy_set, "--policy-set"),
                                  iterations=args.iterations, layouts_per_iteration=args.layouts,
                                  grad_steps=args.grad_steps, eval_episodes=args.eval_episodes)
                      for e in args.encoders for s in args.seeds]

@@ -56,6 +56,7 @@ class CeilingSpec:
     :param learning_rate: Adam learning rate
     :param beta: expert mixing decay (iteration k flies the expert's action with probability ``beta ** k``)
     :param eval_episodes: unseen evaluation layouts ``0..eval_episodes-1`` (reset seed = index)
+    :param policy_overrides: policy keyword arguments on top of the zoo config's (e.g. AG-DQN's ``remedies``)
     """
 
     encoder: str
@@ -69,6 +70,7 @@ class CeilingSpec:
     learning_rate: float = 3e-4  # 1e-3 stalls at the action prior (probe: DRQN, 2k expert states)
     beta: float = 0.5
     eval_episodes: int = 100
+    policy_overrides: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.encoder not in ENCODERS:
@@ -113,6 +115,7 @@ class Imitation:
         self._expert_class = Expert
         self.spec = spec
         config, self.config_source = load_entry(ENCODERS[spec.encoder], spec.env_id)
+        config["policy_kwargs"] = {**(config.get("policy_kwargs") or {}), **spec.policy_overrides}
         self.env_kwargs = {**(config.get("env_kwargs") or {}), **spec.env_overrides}
         self.train_env = gym.make(spec.env_id, **self.env_kwargs).unwrapped
         self.eval_env = gym.make(spec.env_id, **{**self.env_kwargs, "layout_split": "eval"}).unwrapped
@@ -257,12 +260,12 @@ def summarize(out_dir: Path) -> dict[str, Any]:
     return summary
 
 
-def parse_env_set(values: list[str]) -> dict[str, Any]:
-    """``--env-set key:value`` items (YAML values; ``key=value`` is deprecated) -> env keyword arguments."""
+def parse_env_set(values: list[str], flag: str = "--env-set") -> dict[str, Any]:
+    """``--env-set`` / ``--policy-set`` ``key:value`` items (YAML values; ``key=value`` is deprecated) -> kwargs."""
     out: dict[str, Any] = {}
     for item in values:
         try:
-            key, value = split_key_value(item, "--env-set")
+            key, value = split_key_value(item, flag)
         except ValueError as error:
             raise CeilingError(str(error)) from None
         out[key] = value
