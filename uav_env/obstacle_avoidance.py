@@ -1,4 +1,9 @@
-"""The UAV obstacle-avoidance environment (the paper's POMDP on a pybullet indoor course)."""
+"""The UAV obstacle-avoidance environment (the paper's POMDP on a pybullet indoor course).
+
+Over 400 lines on purpose: one Gymnasium env class, whose explicit signature lists every argument (for IDEs and
+type checkers) and whose constructor validates each of them; the dynamics, solver, layouts and camera live in
+their own modules.
+"""
 
 from __future__ import annotations
 
