@@ -97,7 +97,11 @@ class Expert:
 
     def action(self, position: np.ndarray, t: int) -> int:
         """One optimal action (forward preferred on ties, as :func:`uav_env.course.solve`)."""
-        mask = self.optimal_actions(position, t)
+        return self.pick(self.optimal_actions(position, t))
+
+    @staticmethod
+    def pick(mask: np.ndarray) -> int:
+        """The action :meth:`action` takes from an :meth:`optimal_actions` mask."""
         return FORWARD if mask[FORWARD] else int(np.argmax(mask))
 
     @classmethod

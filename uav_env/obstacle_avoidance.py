@@ -283,10 +283,11 @@ class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
         """
         if self._flight is None:
             raise RuntimeError("call reset() before step()")
-        if self._flight.finished or self._flight.hit is not None:
+        if self._flight.finished or self._flight.collided:
             raise RuntimeError("step() after the episode terminated (collision or finish); call reset() first")
         fast_ok = isinstance(action, (int, np.integer)) and not isinstance(action, bool) and 0 <= action < 3
-        if isinstance(action, (bool, np.bool_)) or not (fast_ok or self.action_space.contains(action)):
+        # a valid action (an int or numpy integer, not a bool) never reaches the slower checks
+        if not fast_ok and (isinstance(action, (bool, np.bool_)) or not self.action_space.contains(action)):
             raise ValueError(f"action must be 0 (left), 1 (right) or 2 (forward), got {action!r}")
         result = self._flight.step(int(action))
         if result.collision:

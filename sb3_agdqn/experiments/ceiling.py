@@ -143,7 +143,7 @@ class Imitation:
             with th.no_grad():
                 out, state = self.q_net.unroll(th.as_tensor(frame)[None, None], state)
             learner = int(self.q_net.q_values(out[:, 0]).argmax(dim=1).item())
-            action = expert.action(flight.position, flight.t) if self.rng.random() < beta else learner
+            action = expert.pick(mask) if self.rng.random() < beta else learner  # mask: this very state
             obs, _, terminated, _, info = env.step(action)
             if terminated:
                 success, outcome = bool(info["is_success"]), episode_outcome(info, action)
