@@ -412,8 +412,9 @@ def test_crosscheck_and_recipe_studies():
     assert changed == {
         "episodes": ["burn_in", "replay_buffer_kwargs", "sequence_length", "start_state"],
         "nstep3": ["n_steps"], "rr4": ["train_freq"], "polyak": ["target_update_interval", "tau"],
-        "batch32": ["batch_size"],
+        "batch32": ["batch_size"], "lr3e4": ["learning_rate"], "timeout": ["replay_buffer_kwargs"],
     }
+    assert recipe["timeout"]["replay_buffer_kwargs"] == {"handle_timeout_termination": False}
 def test_mcnemar_exact_p_hand_values():
     assert mcnemar_exact_p(0, 0) == 1.0
     assert mcnemar_exact_p(18, 2) == pytest.approx(2 * (1 + 20 + 190) / 2**20)

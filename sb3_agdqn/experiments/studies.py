@@ -22,7 +22,8 @@ only the RecurrentPPO peer, which has no YAML, uses :data:`FALLBACK_CONFIGS` (``
   (fixed glimpses), second LSTM.
 - ``recipe``: the shared levers of recurrent DQN at small budgets, each alone on DRQN (the fastest recurrent key):
   whole episodes replayed from their true initial state (instead of stored-state windows), 3-step returns, four
-  times the replay ratio, Polyak target averaging, a larger batch.
+  times the replay ratio, Polyak target averaging, a larger batch, a 3x learning rate, and the 20-step time-out
+  treated as terminal (no bootstrap: a recurrent agent can count its steps).
 - ``crosscheck``: the training loop against SB3's. The feed-forward ``CnnPolicy`` path of :class:`sb3_agdqn.AGDQN`
   with ``double_q=False`` and SB3's ``DQN("CnnPolicy")``, with identical hyperparameters (Double DQN's, with SB3's
   linear exploration schedule) on the same env, one frame per observation: the two must learn alike.
@@ -162,6 +163,9 @@ STUDIES: dict[str, list[StudyEntry]] = {
         StudyEntry("polyak", "DRQN, Polyak tau 0.005", "drqn",
                    overrides={"tau": 0.005, "target_update_interval": 1}),
         StudyEntry("batch32", "DRQN, batch 32", "drqn", overrides={"batch_size": 32}),
+        StudyEntry("lr3e4", "DRQN, learning rate 3e-4", "drqn", overrides={"learning_rate": 3e-4}),
+        StudyEntry("timeout", "DRQN, the 20-step time-out not bootstrapped", "drqn",
+                   overrides={"replay_buffer_kwargs": {"handle_timeout_termination": False}}),
     ],
     "crosscheck": [
         StudyEntry("ours", "AGDQN CnnPolicy, double_q=False", "ddqn", overrides=CROSSCHECK_OVERRIDES),
