@@ -82,6 +82,20 @@ def test_agdqn_logs_the_location_gradients_only_when_asked() -> None:
         assert not model.q_net.encoder.track_location_grads
 
 
+def test_glimpse_diagnostics_leave_training_unchanged() -> None:
+    """Logging the location gradients only observes: a seed trains to the same weights with it on or off."""
+    weights = []
+    for flag in (True, False):
+        env = make_image_env(IMAGE)
+        env.observation_space.seed(0)  # the fake env draws its frames from its space, which no model seed reaches
+        model = AGDQN("AGDQNPolicy", env, policy_kwargs=small_kwargs(), seed=0, glimpse_diagnostics=flag, **FAST)
+        model.set_logger(configure(None, []))
+        model.learn(40)
+        weights.append(th.nn.utils.parameters_to_vector(model.policy.parameters()).detach())
+    assert model.num_timesteps == 40 and model._n_updates > 0
+    th.testing.assert_close(weights[0], weights[1], rtol=0, atol=0)
+
+
 def test_drqn_ignores_the_glimpse_diagnostics_flag() -> None:
     model = AGDQN("DRQNPolicy", make_image_env(IMAGE), policy_kwargs=policy_kwargs_for("DRQNPolicy"), seed=0,
                   glimpse_diagnostics=True, **FAST)
