@@ -363,7 +363,7 @@ def test_failures_without_models_is_a_clear_error(tmp_path, capsys):
 
 
 # ---------------------------------------------------------------------------------------------- report
-def test_report_writes_plots_table_and_summary(tiny_study):
+def test_report_writes_plots_table_and_summary(tiny_study, capsys):
     root, _, _ = tiny_study
     assert main(["report", "--out", str(root)]) == 0
     text = (root / "results.md").read_text()
@@ -387,6 +387,12 @@ def test_report_writes_plots_table_and_summary(tiny_study):
                                           "flight_distance": 1.0, "collision_rate": 1.0}}))
     assert main(["report", "--out", str(root), "--anchors", str(anchors), "--thresholds", "0.5"]) == 0
     assert "*forward policy*" not in (root / "results.md").read_text()
+    # The anchors.json a report writes is accepted as it is; a file missing a metric is named.
+    assert main(["report", "--out", str(root), "--anchors", str(root / "anchors.json"), "--thresholds", "0.5"]) == 0
+    assert "*forward policy*" in (root / "results.md").read_text()
+    tmp.write_text(json.dumps({"random": {"success_rate": 0.0}}))
+    assert main(["report", "--out", str(root), "--anchors", str(anchors)]) == 2
+    assert "policy 'random'" in capsys.readouterr().err
 
 
 def test_report_line_survives_a_result_without_timings(capsys):

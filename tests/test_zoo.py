@@ -145,6 +145,7 @@ def test_train_then_enjoy_uav_small_with_config_env_kwargs(tmp_path, monkeypatch
     final = json.loads((run / "final_eval.json").read_text())
     assert final["episodes"] == 3 and 0.0 <= final["success_rate"] <= 1.0
     assert final["env_kwargs"]["layout_split"] == "eval"  # the final evaluation flies unseen layouts
+    assert final["env_kwargs"]["image_size"] == 32 and final["env_kwargs"]["n_obstacles"] == 8  # numbers stay numbers
     assert "Final evaluation on 3 episodes" in out
     assert sum(final["outcomes"].values()) == 3
     paired = final["always_forward_same_episodes"]  # the reference policy on the same 3 episodes

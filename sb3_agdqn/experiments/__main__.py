@@ -27,7 +27,7 @@ import torch as th
 
 from sb3_agdqn.experiments.ceiling import ENCODERS, CeilingError, CeilingSpec, parse_env_set, run_ceilings, summarize
 from sb3_agdqn.experiments.failures import failures_markdown, study_failures
-from sb3_agdqn.experiments.report import ReportError, make_report
+from sb3_agdqn.experiments.report import ReportError, make_report, read_anchors
 from sb3_agdqn.experiments.runs import RunSpecMismatch, run_study
 from sb3_agdqn.experiments.studies import DEFAULT_ENV_ID, STUDIES, StudyError, build_specs, describe, parse_set
 from sb3_agdqn.experiments.zoo_layout import ExportError, export_zoo
@@ -176,7 +176,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             result = study_failures(out, n_episodes=args.episodes, runs_root=args.runs)
             print(failures_markdown(result))
             return 0
-        anchors = json.loads(args.anchors.read_text()) if args.anchors else None
+        anchors = read_anchors(args.anchors) if args.anchors else None
         summary = make_report(out, runs_root=args.runs, thresholds=tuple(args.thresholds), anchors=anchors,
                               with_anchors=not args.no_anchors)
         print(f"wrote {out / 'results.md'}, {out / 'summary.json'} and {', '.join(summary['figures'])}")

@@ -15,6 +15,15 @@ from sb3_agdqn.common.uav import AlwaysForwardPolicy, is_uav
 from sb3_agdqn.experiments.stats import mcnemar_exact_p
 
 
+def _plain(value: Any) -> Any:
+    """A JSON value as it is (``4`` stays a number, ``(64, 64)`` a list); anything else as its text."""
+    if isinstance(value, (tuple, list)):
+        return [_plain(item) for item in value]
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    return str(value)
+
+
 def final_evaluation(model: Any, env_id: str, env_kwargs: dict[str, Any], n_episodes: int, save_path: Path) -> dict:
     """
     Evaluate a trained model on ``n_episodes`` episodes of the eval env (for the UAV configs: unseen layouts),
@@ -42,7 +51,7 @@ def final_evaluation(model: Any, env_id: str, env_kwargs: dict[str, Any], n_epis
     env.close()
     summary: dict[str, Any] = {
         "env_id": env_id,
-        "env_kwargs": {key: str(value) for key, value in (env_kwargs or {}).items()},
+        "env_kwargs": {key: _plain(value) for key, value in (env_kwargs or {}).items()},
         "episodes": n_episodes,
         "success_rate": means["success_rate"],
         "mean_return": means["return"],

@@ -202,6 +202,32 @@ def study_anchors(groups: dict[str, list[Run]], out_dir: Path) -> tuple[dict[str
     return anchors, gamma
 
 
+ANCHOR_METRICS = ("discounted_return", "success_rate", "flight_distance", "collision_rate")
+
+
+def read_anchors(path: Path) -> dict[str, dict[str, float]]:
+    """
+    Anchors from a JSON file: ``{policy: {metric: value}}``, or the ``anchors.json`` a report writes (the same
+    under ``"anchors"``). Each policy needs the metrics of the table (:data:`ANCHOR_METRICS`).
+
+    :raise ReportError: a missing file, bad JSON or a policy without a metric, named
+    """
+    if not path.is_file():
+        raise ReportError(f"--anchors: no file {str(path)!r}")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise ReportError(f"--anchors: {str(path)!r} is not JSON ({error})") from None
+    anchors = data.get("anchors", data) if isinstance(data, dict) else data
+    if not isinstance(anchors, dict) or not all(isinstance(v, dict) for v in anchors.values()):
+        raise ReportError(f"--anchors: {str(path)!r} must hold {{policy: {{metric: value}}}}")
+    for name, values in anchors.items():
+        missing = [m for m in ANCHOR_METRICS if not isinstance(values.get(m), (int, float))]
+        if missing:
+            raise ReportError(f"--anchors: policy {name!r} in {str(path)!r} has no number for {missing}")
+    return anchors
+
+
 def plot_curves(groups: dict[str, list[Run]], anchors: dict[str, Any], out_dir: Path) -> list[str]:
     """One PNG per metric of :data:`METRICS` (x: env steps) and ``success_rate_wallclock.png``; returns names."""
     import matplotlib
