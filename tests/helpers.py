@@ -67,9 +67,48 @@ class CountingEnv(gym.Env):
         return self._obs(), reward, terminated, truncated, {}
 
 
+class FixedEpisodeEnv(gym.Env):
+    """
+    Episodes of exactly ``length`` steps whose reset ignores the seed: a run cut at an episode boundary and
+    resumed (the envs are reset) flies the same steps as the uninterrupted run (the checkpoint tests).
+    """
+
+    def __init__(self, length: int = 8) -> None:
+        self.observation_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+        self.action_space = spaces.Discrete(2)
+        self.length = length
+        self._t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._t = 0
+        return self._obs(), {}
+
+    def _obs(self):
+        return np.array([self._t / self.length, self._t % 2, 1.0], dtype=np.float32)
+
+    def step(self, action):
+        reward = 1.0 if int(action) == self._t % 2 else -0.5
+        self._t += 1
+        return self._obs(), reward, self._t >= self.length, False, {}
+
+
 def policy_kwargs_for(policy: str, **overrides) -> dict:
     kwargs = {
         key: (dict(value) if isinstance(value, dict) else value) for key, value in SMALL_POLICY_KWARGS[policy].items()
     }
     kwargs.update(overrides)
     return kwargs
+
+
+def make_checkpoint_model(env, seed: int = 0, **overrides):
+    """A tiny recurrent AGDQN on a vector env (the checkpoint and resume tests; about 1 ms per step)."""
+    from sb3_agdqn import AGDQN
+
+    kwargs = dict(
+        policy_kwargs=policy_kwargs_for("MlpDRQNPolicy"), sequence_length=4, burn_in=2, buffer_size=1000,
+        learning_starts=40, train_freq=4, batch_size=8, target_update_interval=50, learning_rate=1e-3,
+        exploration_fraction=0.5, seed=seed, device="cpu",
+    )
+    kwargs.update(overrides)
+    return AGDQN("MlpDRQNPolicy", env, **kwargs)

@@ -14,6 +14,8 @@ The paper's episode metrics, during training and in evaluation.
 
 - :class:`~sb3_agdqn.common.glimpse_usage.GlimpseUsageCallback` (issue 16): where AG-DQN's glimpses look on
   greedy episodes, logged as ``glimpse/*`` (spread, covers the obstacle ahead, centre seen, padding, movement).
+- :class:`~sb3_agdqn.common.checkpoints.AtomicCheckpointCallback` (issue 13): SB3's ``CheckpointCallback`` whose
+  checkpoints a SIGKILL cannot corrupt and from which a resume loses nothing; :func:`load_checkpoint` resumes.
 
 Metrics an env does not report (CartPole has no flight distance) are NaN in the records and not logged.
 """
@@ -31,6 +33,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 # The episode loop and its records live in evaluation, the outcome names and the always-forward policy in the
 # UAV adapter; they are re-exported from their old home here.
+from sb3_agdqn.common.checkpoints import AtomicCheckpointCallback, latest_checkpoint, load_checkpoint
 from sb3_agdqn.common.evaluation import (
     EpisodeRecord,
     _columns,
@@ -46,6 +49,7 @@ __all__ = [
     "EPISODE_OUTCOMES",
     "FORWARD_ACTION",
     "AlwaysForwardPolicy",
+    "AtomicCheckpointCallback",
     "EpisodeEvalCallback",
     "EpisodeMetricsCallback",
     "EpisodeRecord",
@@ -53,6 +57,8 @@ __all__ = [
     "episode_means",
     "episode_outcome",
     "evaluate_episodes",
+    "latest_checkpoint",
+    "load_checkpoint",
     "summarize",
 ]
 

@@ -28,11 +28,10 @@ import json
 import math
 import os
 import pickle
-import random
 import shutil
 import time
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
@@ -47,6 +46,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_agdqn.common.checkpoints import atomic_write, atomic_write_text, restore_rng_state, rng_state
 from sb3_agdqn.common.evaluation import episode_means, evaluate_episodes
 from sb3_agdqn.common.glimpse_usage import GlimpseUsageRecorder, record_glimpse_usage
 from sb3_agdqn.experiments.envs import make_eval_env, make_train_env, restart_eval_env
@@ -146,36 +146,6 @@ class RunSpecMismatch(ValueError):
 
 class RunLocked(RuntimeError):
     """Another live process is running this run."""
-
-
-# ----------------------------------------------------------------------------------------- atomic files
-def atomic_write(path: Path, write: Callable[[Path], object]) -> None:
-    """
-    Write ``path`` through ``write(tmp_path)`` into a temporary file next to it, flush that to disk, then
-    ``os.replace`` it: readers see the old file or the new one, never a partial one; if ``write`` raises,
-    the old file stays.
-
-    :param path: destination
-    :param write: writes the content to the path it gets (e.g. ``model.save``; the name keeps a suffix, so
-        SB3 adds none)
-    """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        write(tmp)
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """:func:`atomic_write` for text (UTF-8)."""
-    atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 def write_json(path: Path, data: Any) -> None:
@@ -399,7 +369,7 @@ class _Run:
         atomic_write(folder / "model.zip", lambda tmp: model.save(tmp))
         if isinstance(model, OffPolicyAlgorithm):
             atomic_write(folder / "replay_buffer.pkl", lambda tmp: model.save_replay_buffer(tmp))
-        atomic_write(folder / RNG_FILE, lambda tmp: tmp.write_bytes(pickle.dumps(_rng_state())))
+        atomic_write(folder / RNG_FILE, lambda tmp: tmp.write_bytes(pickle.dumps(rng_state(model))))
         self.overhead_s += time.perf_counter() - start  # the clocks below exclude this save
         train_wall_s, wall_s = self.clocks()
         entry = dict(folder=folder.name, num_timesteps=t, train_wall_s=train_wall_s,
@@ -426,17 +396,6 @@ def _read_pointer(run_dir: Path) -> dict[str, Any]:
     except (OSError, ValueError):
         return {}
     return pointer if isinstance(pointer, dict) else {}
-
-
-def _rng_state() -> dict[str, Any]:
-    """The global random states a run draws from (python, numpy, torch), saved with each checkpoint."""
-    return dict(python=random.getstate(), numpy=np.random.get_state(), torch=th.get_rng_state())  # noqa: NPY002
-
-
-def _restore_rng_state(state: dict[str, Any]) -> None:
-    random.setstate(state["python"])
-    np.random.set_state(state["numpy"])  # noqa: NPY002
-    th.set_rng_state(state["torch"])
 
 
 def check_spec(run_dir: Path, spec: RunSpec, write: bool = False) -> None:
@@ -574,7 +533,7 @@ def _load_or_create(
                     **materialize(spec.hyperparams))
         return model, None
     if rng is not None:
-        _restore_rng_state(rng)  # the random streams go on where the checkpoint left them (load re-seeds)
+        restore_rng_state(rng, model)  # the random streams go on where the checkpoint left them (load re-seeds)
     done = int(model.num_timesteps)
     train_env.seed(spec.seed + done)  # new episodes after a resume, not a replay of the first ones
     run.rows = [row for row in read_curve(run_dir / "curve.csv") if row["timesteps"] <= done]
