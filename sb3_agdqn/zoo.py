@@ -39,6 +39,7 @@ import contextlib
 import difflib
 import importlib
 import importlib.util
+import os
 import sys
 import types
 from collections.abc import Callable, Iterator, Sequence
@@ -48,6 +49,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch as th
 import yaml
+from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 from stable_baselines3.common.logger import make_output_format
 from stable_baselines3.common.utils import configure_logger
 from torch import nn
@@ -56,6 +58,19 @@ import sb3_agdqn
 import sb3_agdqn.common.wrappers
 from sb3_agdqn.agdqn.agdqn import AGDQN
 from sb3_agdqn.common.callbacks import EpisodeEvalCallback, EpisodeMetricsCallback
+from sb3_agdqn.common.checkpoints import load_checkpoint
+from sb3_agdqn.zoo_resume import (
+    ResumeError,
+    ResumePlan,
+    ZooCheckpointCallback,
+    argv_with_saved_options,
+    csv_output_keeping,
+    note_resumed,
+    option_given,
+    plan_resume,
+    repair_logs,
+    restore_evaluations,
+)
 
 if TYPE_CHECKING:  # rl_zoo3 is optional and imported lazily
     from rl_zoo3.exp_manager import ExperimentManager
@@ -217,9 +232,15 @@ def register() -> None:
     rl_zoo3.exp_manager.EvalCallback = EpisodeEvalCallback  # type: ignore[misc, assignment]
 
 
-def _experiment_manager_class(final_eval_episodes: int = 0) -> type[ExperimentManager]:
-    """The zoo's ExperimentManager for the sb3_agdqn keys; ``final_eval_episodes > 0`` evaluates after training."""
+def _experiment_manager_class(
+    final_eval_episodes: int = 0, resume: ResumePlan | None = None
+) -> type[ExperimentManager]:
+    """
+    The zoo's ExperimentManager for the sb3_agdqn keys; ``final_eval_episodes > 0`` evaluates after training;
+    ``resume`` continues that run (:mod:`sb3_agdqn.zoo_resume`) in its own folder.
+    """
     from rl_zoo3.exp_manager import ExperimentManager
+    from rl_zoo3.utils import ALGOS
 
     class AGDQNExperimentManager(ExperimentManager):
         """rl_zoo3's ExperimentManager with per-key default configs, clear config errors and richer policy_kwargs."""
@@ -228,6 +249,11 @@ def _experiment_manager_class(final_eval_episodes: int = 0) -> type[ExperimentMa
             if kwargs.get("config") is None and algo in ALGO_DEFAULT_POLICY:
                 kwargs["config"] = str(default_config(algo))
             super().__init__(args, algo, env_id, *rest, **kwargs)
+            if resume is not None:  # the same folder, the checkpoint as the "trained agent"
+                self.save_path = str(resume.run_dir)
+                self.params_path = f"{self.save_path}/{self.env_name}"
+                self.trained_agent = str(resume.checkpoint.model)
+                self.continue_training = True
 
         def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
             if self.config.endswith((".yml", ".yaml")):
@@ -268,18 +294,93 @@ def _experiment_manager_class(final_eval_episodes: int = 0) -> type[ExperimentMa
             return hyperparams, saved
 
         def setup_experiment(self) -> Any:
+            if resume is not None:
+                for note in [*(f"{line}; using an older one" for line in resume.damaged), *repair_logs(resume)]:
+                    print(f"--resume: {note}")
             result = super().setup_experiment()
             if result is not None and self.algo in ALGO_DEFAULT_POLICY:
                 model = result[0]
                 # rl_zoo3 logs to stdout (and TensorBoard with -tb) only: add a progress.csv in the run folder,
-                # keeping SB3's own TensorBoard run naming.
-                logger = configure_logger(model.verbose, model.tensorboard_log, "AGDQN", reset_num_timesteps=True)
-                logger.output_formats.append(make_output_format("csv", self.save_path))
+                # keeping SB3's own TensorBoard run naming (a resume continues the same TensorBoard run and CSV).
+                logger = configure_logger(
+                    model.verbose, model.tensorboard_log, "AGDQN", reset_num_timesteps=resume is None
+                )
+                csv = Path(self.save_path) / "progress.csv"
+                logger.output_formats.append(
+                    csv_output_keeping(csv) if resume is not None else make_output_format("csv", self.save_path)
+                )
                 model.set_logger(logger)
                 for callback in self.callbacks:
                     if isinstance(callback, EpisodeMetricsCallback) and callback.csv_path is None:
                         callback.csv_path = str(Path(self.save_path) / "episodes.csv")
+            if result is not None and resume is not None:
+                for callback in self.callbacks:
+                    if isinstance(callback, EvalCallback):
+                        restore_evaluations(callback, resume.run_dir)
             return result
+
+        def create_callbacks(self) -> None:
+            super().create_callbacks()
+            # --save-freq: checkpoints a kill cannot corrupt, with the replay buffer (the two newest kept) and the
+            # random state, taken once the step is stored (SB3's CheckpointCallback: model only, non-atomic).
+            for index, callback in enumerate(self.callbacks):
+                if type(callback) is CheckpointCallback:
+                    self.callbacks[index] = ZooCheckpointCallback(
+                        callback.save_freq, callback.save_path, callback.name_prefix, save_replay_buffer=True,
+                        save_vecnormalize=self.normalize, keep_replay_buffers=2, verbose=callback.verbose,
+                    )
+
+        def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False) -> Any:
+            if resume is not None and not eval_env and any(Path(self.save_path).glob("*monitor.csv")):
+                self.monitor_kwargs = {**self.monitor_kwargs, "override_existing": False}  # append, no new header
+            return super().create_envs(n_envs, eval_env, no_log)
+
+        def _load_pretrained_agent(self, hyperparams: dict[str, Any], env: Any) -> Any:
+            if resume is None:
+                return super()._load_pretrained_agent(hyperparams, env)
+            kwargs = {key: value for key, value in hyperparams.items() if key not in ("policy", "policy_kwargs")}
+            print(f"Resuming from {resume.checkpoint.model} ({resume.num_timesteps} steps)")
+            model, _ = load_checkpoint(
+                ALGOS[self.algo], resume.checkpoint, env=env, seed=self.seed, tensorboard_log=self.tensorboard_log,
+                verbose=self.verbose, device=self.device, **kwargs,
+            )
+            if resume.checkpoint.replay_buffer is None and getattr(model, "replay_buffer", None) is not None:
+                print("--resume: the checkpoint has no replay buffer: continuing with an empty one")
+            return model
+
+        def learn(self, model: Any) -> None:
+            if resume is None:
+                return super().learn(model)
+            # rl_zoo3's learn, continuing the step count (it would train -n steps more from 0)
+            done = int(model.num_timesteps)
+            kwargs: dict[str, Any] = {}
+            if self.log_interval > -1:
+                kwargs = {"log_interval": self.log_interval}
+            elif self.log_interval < -1:
+                kwargs = {"log_interval": None}
+            if self.callbacks:
+                kwargs["callback"] = self.callbacks
+            for callback in self.callbacks:
+                callback.n_calls = done // self.n_envs  # --eval-freq and --save-freq keep their schedule
+            try:
+                if done < self.n_timesteps:
+                    model.learn(self.n_timesteps - done, reset_num_timesteps=False, **kwargs)
+                else:
+                    print(f"--resume: the run has {done} of its {self.n_timesteps} steps: nothing to train")
+            except KeyboardInterrupt:
+                pass
+            finally:
+                if self.callbacks and done < self.n_timesteps:
+                    self.callbacks[0].on_training_end()
+                model.env.close()
+            return None
+
+        def _save_config(self, saved_hyperparams: dict[str, Any]) -> None:
+            command = Path(self.params_path) / "command.txt"
+            earlier = command.read_text() if resume is not None and command.is_file() else ""
+            super()._save_config(saved_hyperparams)
+            if resume is not None:
+                note_resumed(command, earlier, resume)
 
         def save_trained_model(self, model: Any) -> None:
             super().save_trained_model(model)
@@ -484,20 +585,61 @@ def _pop_final_eval(argv: list[str]) -> tuple[list[str], int]:
     return rest, known.final_eval
 
 
+def _pop_resume(argv: list[str]) -> tuple[list[str], str | None]:
+    """``argv`` without ``--resume RUN`` (or ``--resume=RUN``), and RUN (``None`` without the option)."""
+    parser = _StrictParser(prog="python -m sb3_agdqn.zoo train", add_help=False)
+    parser.add_argument("--resume", metavar="RUN")
+    try:
+        known, rest = parser.parse_known_args(argv)
+    except SystemExit:
+        raise ZooConfigError("--resume needs a run folder (logs/<algo>/<env>_<n>) or a checkpoint zip") from None
+    return rest, known.resume
+
+
+def default_num_threads(environ: Any = None) -> int:
+    """
+    torch's thread count for ``zoo train`` without ``--num-threads``: ``OMP_NUM_THREADS`` when it is a whole
+    number >= 1, else 1 (torch's own default, one per core, makes a run's numbers depend on the machine and
+    oversubscribes a shared CPU). ``--num-threads -1`` keeps torch's default.
+
+    :param environ: the environment (default ``os.environ``)
+    """
+    text = str((os.environ if environ is None else environ).get("OMP_NUM_THREADS", "")).strip()
+    return int(text) if text.isdigit() and int(text) >= 1 else 1
+
+
+def _with_thread_default(argv: list[str]) -> list[str]:
+    return argv if option_given(argv, ("--num-threads",)) else [*argv, "--num-threads", str(default_num_threads())]
+
+
 def train(argv: list[str]) -> None:
     """
-    ``rl_zoo3.train`` with the sb3_agdqn keys (``optimize`` passes ``-optimize``), plus ``--final-eval N``:
-    after training, evaluate the saved model on N episodes of the eval env and print the success rate.
+    ``rl_zoo3.train`` with the sb3_agdqn keys (``optimize`` passes ``-optimize``), plus ``--final-eval N``
+    (after training, evaluate the saved model on N episodes of the eval env and print the success rate),
+    ``--resume RUN`` (continue that run from its newest checkpoint, :mod:`sb3_agdqn.zoo_resume`) and a fixed
+    torch thread count (:func:`default_num_threads` unless ``--num-threads`` is given).
 
     :param argv: rl_zoo3.train's arguments
     """
     import rl_zoo3.train
 
     argv, final_eval_episodes = _pop_final_eval(list(argv))
+    argv, resume_target = _pop_resume(argv)
+    plan = None
+    if resume_target is not None:
+        if option_given(argv, ("-i", "--trained-agent")):
+            raise ZooConfigError("--resume continues a run, -i/--trained-agent starts a new one from a model: not both")
+        options = _peek(argv, "train")
+        try:
+            plan = plan_resume(resume_target, options.algo, options.env)
+        except ResumeError as error:
+            raise ZooConfigError(str(error)) from None
+        argv = argv_with_saved_options(argv, plan.saved_args)
+    argv = _with_thread_default(argv)
     argv = _check_algo(argv)
     _check_env(argv, "CartPole-v1")
     _check_tensorboard(argv)
-    rl_zoo3.train.ExperimentManager = _experiment_manager_class(final_eval_episodes)  # type: ignore[misc]
+    rl_zoo3.train.ExperimentManager = _experiment_manager_class(final_eval_episodes, plan)  # type: ignore[misc]
     with _argv(["python -m sb3_agdqn.zoo train", *argv]):
         rl_zoo3.train.train()
 
@@ -606,7 +748,9 @@ COMMANDS = ("train", "enjoy", "optimize", "record_video", "push_to_hub", *PLOT_C
 
 USAGE = f"""usage: python -m sb3_agdqn.zoo {{{",".join(COMMANDS)}}} [rl_zoo3 options]
 
-  train           rl_zoo3.train  (e.g. --algo agdqn --env UAVObstacleAvoidanceSmall-v0 -P); also --final-eval N
+  train           rl_zoo3.train  (e.g. --algo agdqn --env UAVObstacleAvoidanceSmall-v0 -P); also --final-eval N,
+                  --resume logs/<algo>/<env>_<n> (continue that run from its newest --save-freq checkpoint);
+                  torch threads: --num-threads, default $OMP_NUM_THREADS or 1
   enjoy           rl_zoo3.enjoy  (e.g. --algo agdqn --env UAVObstacleAvoidanceSmall-v0 -f logs/ --no-render)
   optimize        rl_zoo3.train -optimize (Optuna; e.g. --n-trials 10 -n 20000)
   record_video    rl_zoo3.record_video (e.g. --algo agdqn --env UAVObstacleAvoidanceSmall-v0 -f logs/ -n 200)
