@@ -139,3 +139,59 @@ def test_a_zombie_or_dead_lock_holder_holds_no_lock(tmp_path):
     (run_dir / "lock").write_text(str(os.getpid()))  # a live holder still locks
     with pytest.raises(RunLocked, match=f"being run by process {os.getpid()}"):
         _acquire_lock(run_dir)
+
+
+# ------------------------------------------------------------------------------------------ SIGKILL
+def compare_args(out):
+    return ["compare", "--study", "comparison", "--algos", "ddqn", "--seeds", "0", "--steps", "600", "--eval-freq",
+            "100", "--eval-episodes", "2", "--checkpoint-freq", "100", "--image-size", "36",
+            "--set", "learning_starts:50", "buffer_size:800", "--out", str(out), "--quiet"]
+
+
+def test_compare_killed_with_sigkill_resumes_without_loss(tmp_path):
+    # `compare` killed 3 times at random moments, each soon after the process wrote a checkpoint, then rerun to
+    # the end; compared with an uninterrupted run of the same spec.
+    environment = {**os.environ, "OMP_NUM_THREADS": "1"}
+    run_dir = tmp_path / "killed" / "runs" / "ddqn" / "seed_0"
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        before = json.loads((run_dir / "checkpoint.json").read_text())["num_timesteps"] if (
+            run_dir / "checkpoint.json").is_file() else 0
+        child = subprocess.Popen([sys.executable, "-m", "sb3_agdqn.experiments", *compare_args(tmp_path / "killed")],
+                                 env=environment,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        deadline = time.monotonic() + 180
+        while True:
+            pointer = run_dir / "checkpoint.json"
+            if pointer.is_file() and json.loads(pointer.read_text() or "{}").get("num_timesteps", 0) > before:
+                break
+            assert child.poll() is None, child.stderr.read().decode()[-3000:]
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        time.sleep(float(rng.uniform(0, 0.15)))
+        child.kill()  # SIGKILL
+        child.wait()
+        child.stderr.close()
+        assert child.returncode == -9 and not (run_dir / "final.json").exists()
+    from sb3_agdqn.experiments.__main__ import main
+
+    for out in ("killed", "uninterrupted"):  # the last resume, and the reference (in this process: one thread)
+        assert main(compare_args(tmp_path / out)) == 0
+    reference_dir = tmp_path / "uninterrupted" / "runs" / "ddqn" / "seed_0"
+    final, reference = (json.loads((d / "final.json").read_text()) for d in (run_dir, reference_dir))
+    assert final["num_timesteps"] == reference["num_timesteps"] == 600
+    assert final["resumed_from"] is not None and final["checkpoint_fallback"] is None
+    assert not final["replay_buffer_lost"]
+    # each evaluation once, at the same steps; the step count, the updates and the step schedules as uninterrupted
+    # (the study's exploration decays per episode: after a resume the episodes differ, so it follows its own)
+    curves = [[row.split(",")[0] for row in (d / "curve.csv").read_text().splitlines()[1:]]
+              for d in (run_dir, reference_dir)]
+    assert curves[0] == curves[1] == ["0", "100", "200", "300", "400", "500", "600"]
+    with np.load(run_dir / "evaluations.npz") as ours:
+        assert list(ours["timesteps"]) == [0, 100, 200, 300, 400, 500, 600]
+    from sb3_agdqn import AGDQN
+
+    models = [AGDQN.load(d / "model.zip", device="cpu") for d in (run_dir, reference_dir)]
+    assert models[0].exploration_decay == "exponential"
+    for name in ("num_timesteps", "_n_updates", "_n_calls"):
+        assert getattr(models[0], name) == getattr(models[1], name), name

@@ -293,6 +293,7 @@ class CurveCallback(BaseCallback):
     def __init__(self, run: "_Run") -> None:
         super().__init__(verbose=0)
         self.run = run
+        self.checkpoint_due = False
 
     def _on_training_start(self) -> None:
         self.run.session_start = time.perf_counter()
@@ -303,10 +304,17 @@ class CurveCallback(BaseCallback):
         run = self.run
         if self.num_timesteps >= run.next_eval:
             run.evaluate(self.model)
-        # No checkpoint at the budget itself: the final model and final.json follow right away.
+        # No checkpoint at the budget itself: the final model and final.json follow right away. A due checkpoint
+        # is written at the next rollout's start, once this step's transition is stored and the rollout's
+        # gradient steps are done (written here, it missed both).
         if run.next_checkpoint <= self.num_timesteps < run.spec.n_timesteps:
-            run.checkpoint(self.model)
+            self.checkpoint_due = True
         return run.stop_after is None or self.num_timesteps < run.stop_after
+
+    def _on_rollout_start(self) -> None:
+        if self.checkpoint_due:
+            self.checkpoint_due = False
+            self.run.checkpoint(self.model)
 
 
 class _Run:
