@@ -420,6 +420,9 @@ def test_crosscheck_and_recipe_studies():
         "nstep3": ["n_steps"], "rr4": ["train_freq"], "polyak": ["target_update_interval", "tau"],
         "batch32": ["batch_size"], "lr3e4": ["learning_rate"], "timeout": ["replay_buffer_kwargs"],
     }
+    # The baseline is the 1-step config the study started from; the zoo config has the recipe's 3 steps.
+    assert base["n_steps"] == 1 and recipe["nstep3"]["n_steps"] == 3
+    assert build_specs("comparison", algos=["drqn"], seeds=[0])[0].hyperparams["n_steps"] == 3
     assert recipe["timeout"]["replay_buffer_kwargs"] == {"handle_timeout_termination": False}
 def test_mcnemar_exact_p_hand_values():
     assert mcnemar_exact_p(0, 0) == 1.0

@@ -101,6 +101,10 @@ def _ablation(name: str, label: str, switch: str) -> "StudyEntry":
     return StudyEntry(name, label, "agdqn", overrides={"policy_kwargs": {"glimpse_kwargs": {switch: False}}})
 
 
+def _lever(name: str, label: str, **overrides: Any) -> "StudyEntry":
+    return StudyEntry(name, label, "drqn", overrides={"n_steps": 1, **overrides})
+
+
 @dataclass(frozen=True)
 class StudyEntry:
     """
@@ -156,16 +160,17 @@ STUDIES: dict[str, list[StudyEntry]] = {
         _ablation("no_lstm2", "AG-DQN without the second LSTM", "use_second_lstm"),
     ],
     "recipe": [
-        StudyEntry("drqn", "DRQN (zoo config)", "drqn"),
-        StudyEntry("episodes", "DRQN, whole episodes from the true start", "drqn", overrides=WHOLE_EPISODES),
-        StudyEntry("nstep3", "DRQN, 3-step returns", "drqn", overrides={"n_steps": 3}),
-        StudyEntry("rr4", "DRQN, train_freq 1 (4x replay ratio)", "drqn", overrides={"train_freq": 1}),
-        StudyEntry("polyak", "DRQN, Polyak tau 0.005", "drqn",
-                   overrides={"tau": 0.005, "target_update_interval": 1}),
-        StudyEntry("batch32", "DRQN, batch 32", "drqn", overrides={"batch_size": 32}),
-        StudyEntry("lr3e4", "DRQN, learning rate 3e-4", "drqn", overrides={"learning_rate": 3e-4}),
-        StudyEntry("timeout", "DRQN, the 20-step time-out not bootstrapped", "drqn",
-                   overrides={"replay_buffer_kwargs": {"handle_timeout_termination": False}}),
+        # Levers against the 1-step config the study started from (n_steps 1, the zoo value before issue 15's
+        # recipe made it 3); each entry pins n_steps so its runs stay what they were whatever the config says.
+        _lever("drqn", "DRQN, 1-step returns (zoo config before the recipe)"),
+        _lever("episodes", "DRQN, whole episodes from the true start", **WHOLE_EPISODES),
+        _lever("nstep3", "DRQN, 3-step returns (the zoo config since the recipe)", n_steps=3),
+        _lever("rr4", "DRQN, train_freq 1 (4x replay ratio)", train_freq=1),
+        _lever("polyak", "DRQN, Polyak tau 0.005", tau=0.005, target_update_interval=1),
+        _lever("batch32", "DRQN, batch 32", batch_size=32),
+        _lever("lr3e4", "DRQN, learning rate 3e-4", learning_rate=3e-4),
+        _lever("timeout", "DRQN, the 20-step time-out not bootstrapped",
+               replay_buffer_kwargs={"handle_timeout_termination": False}),
     ],
     "crosscheck": [
         StudyEntry("ours", "AGDQN CnnPolicy, double_q=False", "ddqn", overrides=CROSSCHECK_OVERRIDES),
