@@ -446,31 +446,38 @@ class AGDQN(DQN):
         burn_in = self.burn_in
         start = self._start_state(data)
         online_state, target_state = start, start
-        observations = data.observations
+        # Preprocessed once for the burn-in, both networks and the bootstrap step (the same function of the frames).
+        frames = self.q_net.preprocess(data.observations)
         if burn_in > 0:
             with th.no_grad():
-                _, online_state = self.q_net.unroll(observations[:, :burn_in], start)
-                _, target_state = self.q_net_target.unroll(observations[:, :burn_in], start)
-        observations = observations[:, burn_in:]  # (B, L + 1, ...): the trained steps and the next observation
+                _, online_state = self.q_net.unroll_frames(frames[:, :burn_in], start)
+                _, target_state = self.q_net_target.unroll_frames(frames[:, :burn_in], start)
+        frames = frames[:, burn_in:]  # (B, L + 1, ...): the trained steps and the next observation
         actions = data.actions[:, burn_in:].long()
         rewards = data.rewards[:, burn_in:].float()
         terminated = data.terminated[:, burn_in:].float()
         mask = data.mask[:, burn_in:].float()
         steps = actions.shape[1]
 
-        online_out, _ = self.q_net.unroll(observations, online_state)
+        # Gradient only through the L trained steps; the online network's output on the last observation only
+        # picks the Double DQN bootstrap action, so that step runs without a graph (same values).
+        online_out, online_end = self.q_net.unroll_frames(frames[:, :steps], online_state)
         with th.no_grad():
-            target_out, _ = self.q_net_target.unroll(observations, target_state)
+            target_out, _ = self.q_net_target.unroll_frames(frames, target_state)
             returns, bootstrap_index, bootstrap_discount = n_step_targets(
                 rewards, terminated, mask, self.gamma, self.n_steps
             )
-            selector = online_out if self.double_q else target_out
-            next_actions = self.q_net.q_values(selector.detach()).argmax(dim=-1)  # (B, L + 1)
+            if self.double_q:
+                last_out, _ = self.q_net.unroll_frames(frames[:, steps:], online_end)
+                selector = th.cat([online_out.detach(), last_out], dim=1)
+            else:
+                selector = target_out
+            next_actions = self.q_net.q_values(selector).argmax(dim=-1)  # (B, L + 1)
             bootstrap_actions = next_actions.gather(1, bootstrap_index)  # (B, L)
             target_at_bootstrap = take_steps(target_out, bootstrap_index)  # (B, L, A[, atoms])
             target_taken = take_actions(target_at_bootstrap, bootstrap_actions)  # (B, L[, atoms])
 
-        taken = take_actions(online_out[:, :steps], actions)
+        taken = take_actions(online_out, actions)
         if self.q_net.q_head.n_atoms == 1:
             target_q = returns + bootstrap_discount * target_taken
             per_step = F.smooth_l1_loss(taken, target_q, reduction="none")

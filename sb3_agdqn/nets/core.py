@@ -224,6 +224,13 @@ class RecurrentQNetwork(nn.Module):
         processed = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
         return cast(th.Tensor, processed).float()  # Box spaces: never a dict
 
+    def preprocess(self, observations: th.Tensor) -> th.Tensor:
+        """
+        Raw observations ``(B, T, *obs_shape)`` -> the float frames :meth:`unroll_frames` takes (uint8 images
+        divided by 255). The online and the target network preprocess alike, so a training step does it once.
+        """
+        return self._preprocess(observations.flatten(0, 1)).unflatten(0, observations.shape[:2])
+
     def unroll(self, observations: th.Tensor, state: RecurrentState) -> tuple[th.Tensor, RecurrentState]:
         """
         Run the network over a sequence (no resets inside it).
@@ -233,8 +240,12 @@ class RecurrentQNetwork(nn.Module):
         :return: the head outputs ``(B, T, n_actions)`` (or ``(B, T, n_actions, n_atoms)`` log-probabilities
             for C51) and the state after the last step
         """
-        batch, steps = observations.shape[:2]
-        encoded = self.encoder.encode_frames(self._preprocess(observations.flatten(0, 1)))
+        return self.unroll_frames(self.preprocess(observations), state)
+
+    def unroll_frames(self, frames: th.Tensor, state: RecurrentState) -> tuple[th.Tensor, RecurrentState]:
+        """:meth:`unroll` on frames already preprocessed by :meth:`preprocess` ``(B, T, ...)``."""
+        batch, steps = frames.shape[:2]
+        encoded = self.encoder.encode_frames(frames.flatten(0, 1))
         if self.lstm is None:
             features = self.encoder.attend(encoded, None)
             return self.q_head(features).unflatten(0, (batch, steps)), ()

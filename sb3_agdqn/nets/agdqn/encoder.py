@@ -285,7 +285,7 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
             state, "locations")
         batch = encoded.shape[0]
         for_sampler, for_gating = locations, locations.detach() if self.detach_locations else locations
-        if self.track_location_grads and locations.requires_grad:
+        if self.track_location_grads and locations.requires_grad and th.is_grad_enabled():
             # Two views of the same tensor, so each path's gradient is seen on its own.
             for_sampler = locations.view_as(locations)
             for_sampler.register_hook(self.location_grad_stats.hook("sampler"))
