@@ -27,7 +27,8 @@ smoke run of a couple of minutes). Parts, each optional:
   (matched by the profiler's sequence numbers).
 - **transfers**: per gradient step and per env step with learning on, the calls that copy device -> host on a
   GPU (``Tensor.item / cpu / numpy / tolist`` and ``float() / int() / bool()`` of a tensor) and host -> device
-  (``torch.as_tensor / tensor / from_numpy`` of numpy data), counted by wrapping those functions.
+  (``torch.as_tensor / tensor / from_numpy`` of numpy data), counted by wrapping those functions; calls made
+  inside torch itself are listed apart (its optimizers read their step counters, which stay on the CPU).
 
 Options: ``--parts``, ``--agents``, ``--sizes``, ``--steps`` / ``--steps-227`` / ``--steps-vector``,
 ``--warmup``, ``--repeats``, ``--profile-steps``, ``--threads`` (torch threads, default 1), ``--device``.
@@ -390,8 +391,9 @@ class TransferCounter:
             def inner(*args: Any, **kwargs: Any) -> Any:
                 if applies(*args[1:] if label.startswith("Tensor.") else args, **kwargs):
                     caller = sys._getframe(1).f_globals.get("__name__", "")
-                    # torch's optimizers read their step counters, CPU tensors on any device (not a copy).
-                    self.counts["(torch.optim step counters)" if caller.startswith("torch.optim") else label] += 1
+                    # Calls inside torch are left out: its optimizers read their step counters, CPU tensors on
+                    # any device (no copy).
+                    self.counts["(inside torch)" if caller.startswith("torch.") else label] += 1
                 return fn(*args, **kwargs)
             return inner
         return wrap
@@ -418,7 +420,7 @@ def transfers(agents: list[str], warmup: int, steps: int, seed: int, device: str
         done = model.num_timesteps - before
 
         def split(counter: TransferCounter, n: float) -> tuple[float, float]:
-            d2h = sum(v for k, v in counter.counts.items() if k.startswith("Tensor.")) / n  # optim excluded
+            d2h = sum(v for k, v in counter.counts.items() if k.startswith("Tensor.")) / n
             h2d = sum(v for k, v in counter.counts.items() if k.startswith("torch.")) / n
             return d2h, h2d
 

@@ -26,7 +26,7 @@ from torch.nn import functional as F
 
 from sb3_agdqn.agdqn.policies import POLICY_ALIASES
 from sb3_agdqn.common.distributional import categorical_loss, categorical_projection
-from sb3_agdqn.common.policies import RecurrentQPolicy
+from sb3_agdqn.common.policies import RecurrentQPolicy, state_to_numpy
 from sb3_agdqn.common.sequence_buffer import PrioritizedSequenceReplayBuffer, SequenceReplayBuffer
 from sb3_agdqn.common.targets import n_step_targets, take_actions, take_steps
 from sb3_agdqn.common.type_aliases import RecurrentState, SequenceSamples
@@ -301,7 +301,7 @@ class AGDQN(DQN):
             cast(th.Tensor, obs), self._collection_state, episode_start, deterministic=False, epsilon=epsilon
         )
         self._state_before_action = (
-            tuple(s.cpu().numpy() for s in state_used) if self.replay_buffer.state_shapes else ()
+            state_to_numpy(state_used) if self.replay_buffer.state_shapes else ()
         )
         return actions, actions
 
@@ -420,10 +420,11 @@ class AGDQN(DQN):
             self.policy.optimizer.step()
             if isinstance(self.replay_buffer, PrioritizedSequenceReplayBuffer):
                 self.replay_buffer.update_priorities(data.indices, abs_td_errors, trained_mask)
-            losses.append(loss.item())
+            losses.append(loss.detach())
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/loss", float(np.mean(losses)))
+        # One device -> host copy per call, not per gradient step.
+        self.logger.record("train/loss", float(th.stack(losses).double().mean()) if losses else float("nan"))
         coverage = getattr(self.policy, "coverage", None)
         if coverage is not None:
             self.logger.record("train/glimpse_coverage", coverage)

@@ -20,7 +20,23 @@ from torch import nn
 
 from sb3_agdqn.nets.core import RecurrentEncoder, RecurrentQNetwork, RecurrentState
 
-__all__ = ["RecurrentEncoder", "RecurrentQNetwork", "RecurrentQPolicy"]
+__all__ = ["RecurrentEncoder", "RecurrentQNetwork", "RecurrentQPolicy", "state_to_numpy"]
+
+
+def state_to_numpy(state: RecurrentState) -> tuple[np.ndarray, ...]:
+    """
+    A recurrent state as numpy arrays, with one device -> host copy for all its entries (one per entry would
+    each wait for the GPU).
+
+    :param state: tensors whose first dimension is the batch
+    :return: the entries, in order, as numpy arrays of their shapes
+    """
+    if not state:
+        return ()
+    batch = state[0].shape[0]
+    flat = th.cat([s.reshape(batch, -1).float() for s in state], dim=1).cpu().numpy()
+    sizes = np.cumsum([int(np.prod(s.shape[1:])) for s in state])[:-1]
+    return tuple(np.ascontiguousarray(part).reshape(s.shape) for part, s in zip(np.split(flat, sizes, axis=1), state))
 
 
 class RecurrentQPolicy(BasePolicy):
@@ -255,7 +271,7 @@ class RecurrentQPolicy(BasePolicy):
             actions = actions.squeeze(axis=0)
         if not self.is_recurrent:
             return actions, None
-        return actions, tuple(s.cpu().numpy() for s in next_state)
+        return actions, state_to_numpy(next_state)
 
     def set_training_mode(self, mode: bool) -> None:
         self.q_net.train(mode)

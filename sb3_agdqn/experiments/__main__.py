@@ -3,12 +3,14 @@ Command line of the experiments::
 
     python -m sb3_agdqn.experiments list    [--study comparison] [--image-size 48]
     python -m sb3_agdqn.experiments compare --study comparison --seeds 0 1 2 --workers 2 [--algos agdqn ddqn]
+                                            [--device cpu|cuda|cuda:N|auto]
                                             [--steps 50000] [--eval-freq 2500] [--eval-episodes 20]
                                             [--image-size 64] [--set learning_starts:2000] [--out DIR]
     python -m sb3_agdqn.experiments report  --study comparison [--out DIR] [--thresholds 0.5 0.9]
     python -m sb3_agdqn.experiments failures --study comparison [--out DIR] [--episodes 100]
     python -m sb3_agdqn.experiments ceiling --encoders drqn cnn --seeds 0 1 2 [--env-set fov=120] [--out DIR]
                                             [--iterations 6] [--layouts 250] [--grad-steps 250] [--workers 2]
+                                            [--device cpu|cuda|cuda:N|auto]
     python -m sb3_agdqn.experiments ceiling-report --out DIR
     python -m sb3_agdqn.experiments export-zoo --study comparison [--out DIR] --to ZOO_LOGS [--copy]
 
@@ -28,7 +30,7 @@ import torch as th
 from sb3_agdqn.experiments.ceiling import ENCODERS, CeilingError, CeilingSpec, parse_env_set, run_ceilings, summarize
 from sb3_agdqn.experiments.failures import failures_markdown, study_failures
 from sb3_agdqn.experiments.report import ReportError, make_report
-from sb3_agdqn.experiments.runs import RunSpecMismatch, run_study
+from sb3_agdqn.experiments.runs import RunSpecMismatch, check_device, run_study
 from sb3_agdqn.experiments.studies import DEFAULT_ENV_ID, STUDIES, StudyError, build_specs, describe, parse_set
 from sb3_agdqn.experiments.zoo_layout import ExportError, export_zoo
 
@@ -76,6 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
                               "(KEY=VALUE: deprecated)")
     compare.add_argument("--workers", type=_positive, default=1, help="parallel runs (processes, at most the cores)")
     compare.add_argument("--out", type=Path, help="study folder (default docs/results/<study>)")
+    compare.add_argument("--device", default="cpu",
+                         help="torch device of the runs: cpu (default), cuda, cuda:<index> or auto (CUDA if present)")
     compare.add_argument("--keep-buffers", action="store_true", help="keep the replay buffers of finished runs")
     compare.add_argument("--dry-run", action="store_true", help="print the run specs as JSON and exit")
     compare.add_argument("--quiet", action="store_true", help="no line per evaluation")
@@ -109,6 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
     ceiling.add_argument("--grad-steps", type=_positive, default=250, help="gradient steps per iteration")
     ceiling.add_argument("--eval-episodes", type=_positive, default=100, help="unseen layouts of the final test")
     ceiling.add_argument("--workers", type=_positive, default=1, help="parallel runs (one torch thread each)")
+    ceiling.add_argument("--device", default="cpu",
+                         help="torch device of the runs: cpu (default), cuda, cuda:<index> or auto (CUDA if present)")
     ceiling.add_argument("--out", type=Path, default=Path("docs/results/ceiling"), help="output folder")
     ceiling_report = commands.add_parser("ceiling-report", help="table and summary.json of a ceiling folder")
     ceiling_report.add_argument("--out", type=Path, default=Path("docs/results/ceiling"))
@@ -141,7 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  iterations=args.iterations, layouts_per_iteration=args.layouts,
                                  grad_steps=args.grad_steps, eval_episodes=args.eval_episodes)
                      for e in args.encoders for s in args.seeds]
-            run_ceilings(ceiling_specs, args.out, workers=args.workers)
+            run_ceilings(ceiling_specs, args.out, workers=args.workers, device=check_device(args.device))
             print((args.out / "results.md").read_text())
             return 0
         if args.command == "ceiling-report":
@@ -155,11 +161,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 eval_episodes=args.eval_episodes, image_size=args.image_size, env_id=args.env,
                 checkpoint_freq=args.checkpoint_freq, overrides=parse_set(args.set),
             )
+            check_device(args.device)
             if args.dry_run:
                 print(json.dumps([spec.to_json() for spec in specs], indent=2))
                 return 0
             results = run_study(specs, out / "runs", workers=args.workers, verbose=0 if args.quiet else 1,
-                                keep_buffer=args.keep_buffers)
+                                keep_buffer=args.keep_buffers, device=args.device)
             failed = [r for r in results if r["status"] in ("failed", "locked")]
             print(f"{len(results) - len(failed)}/{len(results)} runs done; report: "
                   f"python -m sb3_agdqn.experiments report --study {args.study} --out {out}")

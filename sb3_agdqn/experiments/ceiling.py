@@ -20,6 +20,7 @@ from typing import Any, cast
 import gymnasium as gym
 import numpy as np
 import torch as th
+from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import VecTransposeImage
 
 from sb3_agdqn.agdqn.agdqn import AGDQN
@@ -27,7 +28,7 @@ from sb3_agdqn.common.policies import RecurrentQPolicy
 from sb3_agdqn.common.uav import EPISODE_OUTCOMES, episode_outcome
 from sb3_agdqn.experiments.envs import import_env_packages
 from sb3_agdqn.experiments.overrides import split_key_value
-from sb3_agdqn.experiments.runs import write_json
+from sb3_agdqn.experiments.runs import check_device, write_json
 from sb3_agdqn.experiments.stats import stratified_bootstrap_ci
 from sb3_agdqn.experiments.studies import DEFAULT_ENV_ID, load_entry
 
@@ -108,7 +109,7 @@ class Episode:
 class Imitation:
     """DAgger imitation of the layout solver by one policy (see the module docstring)."""
 
-    def __init__(self, spec: CeilingSpec) -> None:
+    def __init__(self, spec: CeilingSpec, device: str = "cpu") -> None:
         import_env_packages()
         from uav_env.expert import Expert
 
@@ -122,6 +123,8 @@ class Imitation:
         th.manual_seed(spec.seed)
         space = VecTransposeImage.transpose_space(self.train_env.observation_space)  # type: ignore[arg-type]
         self.policy = make_policy(spec.encoder, space, self.train_env.action_space, config, spec.learning_rate)
+        self.policy.to(get_device(check_device(device)))
+        self.device = self.policy.device
         self.q_net = self.policy.q_net
         self.optimizer = th.optim.Adam(self.q_net.parameters(), lr=spec.learning_rate)
         self.rng = np.random.default_rng(spec.seed)
@@ -141,7 +144,7 @@ class Imitation:
             frames.append(frame)
             masks.append(mask)
             with th.no_grad():
-                out, state = self.q_net.unroll(th.as_tensor(frame)[None, None], state)
+                out, state = self.q_net.unroll(th.as_tensor(frame, device=self.device)[None, None], state)
             learner = int(self.q_net.q_values(out[:, 0]).argmax(dim=1).item())
             action = expert.pick(mask) if self.rng.random() < beta else learner  # mask: this very state
             obs, _, terminated, _, info = env.step(action)
@@ -163,11 +166,11 @@ class Imitation:
             for b, episode in enumerate(batch):
                 n = len(episode.frames)
                 frames[b, :n], optimal[b, :n], valid[b, :n] = episode.frames, episode.optimal, True
-            out, _ = self.q_net.unroll(th.as_tensor(frames), self.q_net.initial_state(len(batch)))
+            out, _ = self.q_net.unroll(th.as_tensor(frames, device=self.device), self.q_net.initial_state(len(batch)))
             logits = self.q_net.q_values(out)
-            opt = th.as_tensor(optimal)
+            opt = th.as_tensor(optimal, device=self.device)
             log_p = th.logsumexp(logits.masked_fill(~opt, -th.inf), -1) - th.logsumexp(logits, -1)
-            mask = th.as_tensor(valid)
+            mask = th.as_tensor(valid, device=self.device)
             loss = -th.where(mask, log_p, 0.0).sum() / mask.sum()  # padded steps have no optimal action
             self.optimizer.zero_grad()
             loss.backward()
@@ -272,22 +275,23 @@ def parse_env_set(values: list[str], flag: str = "--env-set") -> dict[str, Any]:
     return out
 
 
-def _run_one(spec: CeilingSpec, out_dir: str) -> float:
+def _run_one(spec: CeilingSpec, out_dir: str, device: str = "cpu") -> float:
     th.set_num_threads(1)  # one thread per run: runs go side by side on the cores
-    return float(Imitation(spec).run(Path(out_dir))["final_success_rate"])
+    return float(Imitation(spec, device).run(Path(out_dir))["final_success_rate"])
 
 
-def run_ceilings(specs: list[CeilingSpec], out_dir: Path, workers: int = 1) -> dict[str, Any]:
-    """Run every spec (skipping finished ones), ``workers`` at a time, then write the table."""
+def run_ceilings(specs: list[CeilingSpec], out_dir: Path, workers: int = 1, device: str = "cpu") -> dict[str, Any]:
+    """Run every spec (skipping finished ones), ``workers`` at a time on ``device``, then write the table."""
+    check_device(device)
     todo = [s for s in specs if not (out_dir / s.encoder / f"seed_{s.seed}" / "result.json").is_file()]
     if workers == 1:
         for spec in todo:
-            _run_one(spec, str(out_dir))
+            _run_one(spec, str(out_dir), device)
     else:
         from concurrent.futures import ProcessPoolExecutor
         from multiprocessing import get_context
 
         with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            for future in [pool.submit(_run_one, spec, str(out_dir)) for spec in todo]:
+            for future in [pool.submit(_run_one, spec, str(out_dir), device) for spec in todo]:
                 future.result()
     return summarize(out_dir)

@@ -78,6 +78,38 @@ def algorithm_class(name: str) -> type[BaseAlgorithm]:
     return getattr(importlib.import_module(module), attribute)
 
 
+DEVICE_TYPES = ("auto", "cpu", "cuda")
+
+
+def check_device(device: str) -> str:
+    """
+    A ``--device`` value checked before anything trains: ``auto`` (CUDA when it exists, else the CPU, as SB3),
+    ``cpu``, ``cuda`` or ``cuda:<index>``; a ``ValueError`` that says why otherwise (no CUDA on this machine, no
+    such GPU, an unknown name).
+
+    :param device: the device name
+    :return: the name, unchanged
+    """
+    if device == "auto":
+        return device
+    try:
+        parsed = th.device(device)
+    except (RuntimeError, TypeError):
+        parsed = None
+    if parsed is None or parsed.type not in DEVICE_TYPES:
+        raise ValueError(f"--device must be one of auto, cpu, cuda or cuda:<index>, got {device!r}")
+    if parsed.type == "cuda":
+        if not th.cuda.is_available():
+            cuda = th.version.cuda
+            built = "built without CUDA" if cuda is None else f"CUDA {cuda}, but no GPU is visible"
+            raise ValueError(f"--device {device}: CUDA is not available here (torch {th.__version__}, {built}); "
+                             f"use --device cpu (or auto)")
+        if parsed.index is not None and parsed.index >= th.cuda.device_count():
+            raise ValueError(f"--device {device}: this machine has {th.cuda.device_count()} CUDA device(s) "
+                             f"(indices 0..{th.cuda.device_count() - 1})")
+    return device
+
+
 @dataclass
 class RunSpec:
     """
@@ -463,7 +495,8 @@ def check_spec(run_dir: Path, spec: RunSpec, write: bool = False) -> None:
 
 
 def run_one(
-    spec: RunSpec, runs_root: Path, verbose: int = 1, keep_buffer: bool = False, stop_after: int | None = None
+    spec: RunSpec, runs_root: Path, verbose: int = 1, keep_buffer: bool = False, stop_after: int | None = None,
+    device: str = "cpu",
 ) -> dict[str, Any]:
     """
     Train one run to its budget, resuming from its checkpoint; a finished run is not rerun.
@@ -474,6 +507,8 @@ def run_one(
     :param keep_buffer: keep the last checkpoint (with its replay buffer) of a finished run; by default only
         ``model.zip`` stays (a finished run extended with a longer budget then starts with an empty buffer)
     :param stop_after: stop (as if killed, no ``final.json``) once this many steps are done: for tests
+    :param device: torch device of the model (see :func:`check_device`); not part of the spec, so a run may
+        resume on another device
     :return: ``run``, ``status`` (``finished`` or ``skipped``), ``num_timesteps``, ``train_wall_s``,
         ``resumed_from`` (steps of the checkpoint it resumed from, or ``None``)
     """
@@ -491,7 +526,7 @@ def run_one(
         eval_env = make_eval_env(spec.env_id, spec.env_kwargs, spec.eval_seed, spec.frame_stack)
         run = _Run(spec, run_dir, eval_env, verbose)
         run.stop_after = stop_after
-        model, resumed_from = _load_or_create(cls, spec, run, train_env)
+        model, resumed_from = _load_or_create(cls, spec, run, train_env, check_device(device))
         if model.num_timesteps < spec.n_timesteps:
             model.learn(spec.n_timesteps - model.num_timesteps, callback=CurveCallback(run),
                         reset_num_timesteps=resumed_from is None)
@@ -508,7 +543,8 @@ def run_one(
         atomic_write(run_dir / "model.zip", lambda tmp: model.save(tmp))
         final = dict(run=spec.run_id, status="finished", num_timesteps=model.num_timesteps,
                      train_wall_s=train_wall_s, wall_s=wall_s, resumed_from=resumed_from,
-                     final=run.rows[-1], torch_threads=th.get_num_threads(), finished_at=time.time(),
+                     final=run.rows[-1], torch_threads=th.get_num_threads(), device=str(model.device),
+                     finished_at=time.time(),
                      **run.resume_notes)
         write_json(run_dir / FINAL_MARKER, final)
         if not keep_buffer:
@@ -523,7 +559,7 @@ def run_one(
 
 
 def _load_or_create(
-    cls: type[BaseAlgorithm], spec: RunSpec, run: _Run, train_env: VecEnv
+    cls: type[BaseAlgorithm], spec: RunSpec, run: _Run, train_env: VecEnv, device: str = "cpu"
 ) -> tuple[BaseAlgorithm, int | None]:
     run_dir = run.dir
     pointer_path = run_dir / POINTER
@@ -540,7 +576,7 @@ def _load_or_create(
         for candidate in candidates:
             folder = run_dir / candidate["folder"]
             try:
-                model, rng = _load_checkpoint(cls, folder, train_env, spec, run)
+                model, rng = _load_checkpoint(cls, folder, train_env, spec, run, device)
             except Exception as error:  # a damaged checkpoint: try the one before it
                 damaged.append(dict(folder=candidate["folder"], error=f"{type(error).__name__}: {error}"))
                 print(f"[{spec.run_id}] checkpoint {candidate['folder']} is damaged ({damaged[-1]['error']})"
@@ -564,13 +600,13 @@ def _load_or_create(
     else:
         _remove_other_checkpoints(run_dir, keep=None)
     if source is not None:
-        model = cls.load(source, env=train_env, device="cpu")
+        model = cls.load(source, env=train_env, device=device)
         if isinstance(model, OffPolicyAlgorithm):
             print(f"[{spec.run_id}] no replay buffer kept: continuing with an empty one", flush=True)
             run.resume_notes["replay_buffer_lost"] = True
     if model is None:
         (run_dir / "curve.csv").unlink(missing_ok=True)
-        model = cls(spec.policy, train_env, seed=spec.seed, device="cpu", verbose=0,
+        model = cls(spec.policy, train_env, seed=spec.seed, device=device, verbose=0,
                     **materialize(spec.hyperparams))
         return model, None
     if rng is not None:
@@ -589,10 +625,10 @@ def _load_or_create(
 
 
 def _load_checkpoint(
-    cls: type[BaseAlgorithm], folder: Path, train_env: VecEnv, spec: RunSpec, run: _Run
+    cls: type[BaseAlgorithm], folder: Path, train_env: VecEnv, spec: RunSpec, run: _Run, device: str = "cpu"
 ) -> tuple[BaseAlgorithm, dict[str, Any] | None]:
     """Model, replay buffer and random state of one checkpoint folder; raises when any of them is damaged."""
-    model = cls.load(folder / "model.zip", env=train_env, device="cpu")
+    model = cls.load(folder / "model.zip", env=train_env, device=device)
     if isinstance(model, OffPolicyAlgorithm):
         buffer = folder / "replay_buffer.pkl"
         if buffer.is_file():
@@ -605,11 +641,11 @@ def _load_checkpoint(
     return model, rng
 
 
-def _worker(spec: RunSpec, runs_root: str, verbose: int, keep_buffer: bool) -> dict[str, Any]:
+def _worker(spec: RunSpec, runs_root: str, verbose: int, keep_buffer: bool, device: str = "cpu") -> dict[str, Any]:
     th.set_num_threads(1)  # two runs share two cores
     start = time.perf_counter()
     try:
-        return run_one(spec, Path(runs_root), verbose=verbose, keep_buffer=keep_buffer)
+        return run_one(spec, Path(runs_root), verbose=verbose, keep_buffer=keep_buffer, device=device)
     except RunLocked as error:
         return dict(run=spec.run_id, status="locked", error=str(error))
     except Exception as error:  # one failed run must not stop the study
@@ -626,7 +662,8 @@ GITIGNORE = (
 
 
 def run_study(
-    specs: Sequence[RunSpec], runs_root: Path, workers: int = 1, verbose: int = 1, keep_buffer: bool = False
+    specs: Sequence[RunSpec], runs_root: Path, workers: int = 1, verbose: int = 1, keep_buffer: bool = False,
+    device: str = "cpu",
 ) -> list[dict[str, Any]]:
     """
     Run every spec (finished runs are skipped, the others resume), ``workers`` at a time in separate
@@ -637,8 +674,10 @@ def run_study(
     :param workers: parallel processes (at most the number of CPU cores)
     :param verbose: 1 prints progress
     :param keep_buffer: see :func:`run_one`
+    :param device: torch device of every run (see :func:`check_device`), checked before any run starts
     :return: one result dict per spec (``status``: finished, skipped, failed, locked)
     """
+    check_device(device)
     cores = os.cpu_count() or 1
     if not 1 <= workers <= cores:
         raise ValueError(f"--workers must be in [1, {cores}] (CPU cores of this machine), got {workers}")
@@ -658,10 +697,10 @@ def run_study(
             todo.append(spec)
     if workers == 1:
         for spec in todo:
-            results.append(_report(_worker(spec, str(runs_root), verbose, keep_buffer), verbose))
+            results.append(_report(_worker(spec, str(runs_root), verbose, keep_buffer, device), verbose))
         return results
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        futures = [pool.submit(_worker, spec, str(runs_root), verbose, keep_buffer) for spec in todo]
+        futures = [pool.submit(_worker, spec, str(runs_root), verbose, keep_buffer, device) for spec in todo]
         for future in as_completed(futures):
             results.append(_report(future.result(), verbose))
     return results
