@@ -2,7 +2,8 @@
 Issue 14: the training speed-ups leave learning unchanged.
 
 ``reference_sequence_loss`` is the training loss as it was before the speed-ups (online unroll over all L + 1
-observations with a graph, every unroll preprocessing its own frames). The tests check that the loss, the TD
+observations with a graph, the target network over all L + 1 observations also for feed-forward networks, every
+unroll preprocessing its own frames). The tests check that the loss, the TD
 errors and the gradients of one batch are the same, and that a fixed seed trains to the same losses and Q-values
 with either, for every policy and the extensions that change the targets.
 """
@@ -113,6 +114,8 @@ CASES: dict[str, tuple[str, dict[str, Any], dict[str, Any]]] = {
     "drqn_no_double": ("DRQNPolicy", dict(sequence_length=3, double_q=False), {}),
     "ddqn": ("CnnPolicy", {}, {}),
     "ddqn_per_nstep": ("CnnPolicy", dict(sequence_length=4, n_steps=2, prioritized_replay=True), {}),
+    "ddqn_no_double": ("CnnPolicy", dict(double_q=False), {}),
+    "mlp_c51_nstep": ("MlpPolicy", dict(sequence_length=3, n_steps=2, double_q=False), dict(n_atoms=11)),
     "mlp_drqn": ("MlpDRQNPolicy", dict(burn_in=2, sequence_length=4), {}),
     "mlp": ("MlpPolicy", {}, {}),
     "mlp_noisy": ("MlpPolicy", {}, dict(noisy=True)),
@@ -149,8 +152,11 @@ def test_one_batch_same_loss_errors_and_gradients(case: str) -> None:
     # The same operations on the same numbers, except that the bootstrap step runs in its own (smaller) batch:
     # kernels may sum in another order there, so equality is asked up to float32 rounding.
     th.testing.assert_close(new[0], old[0], rtol=1e-6, atol=1e-7)
-    th.testing.assert_close(new[1], old[1], rtol=1e-6, atol=1e-7)
     th.testing.assert_close(new[2], old[2], rtol=0, atol=0)
+    # TD errors of the trained steps (feed-forward networks no longer compute the target of masked steps,
+    # which neither the loss nor the priorities read).
+    trained = new[2].bool()
+    th.testing.assert_close(new[1][trained], old[1][trained], rtol=1e-6, atol=1e-7)
     for a, b in zip(new_grads, old_grads):
         th.testing.assert_close(a, b, rtol=1e-5, atol=1e-7)
 

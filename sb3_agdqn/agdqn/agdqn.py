@@ -464,18 +464,24 @@ class AGDQN(DQN):
         # picks the Double DQN bootstrap action, so that step runs without a graph (same values).
         online_out, online_end = self.q_net.unroll_frames(frames[:, :steps], online_state)
         with th.no_grad():
-            target_out, _ = self.q_net_target.unroll_frames(frames, target_state)
             returns, bootstrap_index, bootstrap_discount = n_step_targets(
                 rewards, terminated, mask, self.gamma, self.n_steps
             )
+            if self.policy.is_recurrent:
+                target_out, _ = self.q_net_target.unroll_frames(frames, target_state)
+                target_index = bootstrap_index
+            else:
+                # Feed-forward: a trained step bootstraps from t + m with m >= 1, so the first observation only
+                # serves masked steps (m = 0, zero loss); the target network skips it.
+                target_out, _ = self.q_net_target.unroll_frames(frames[:, 1:], target_state)
+                target_index = (bootstrap_index - 1).clamp(min=0)
             if self.double_q:
                 last_out, _ = self.q_net.unroll_frames(frames[:, steps:], online_end)
-                selector = th.cat([online_out.detach(), last_out], dim=1)
+                next_q = self.q_net.q_values(th.cat([online_out.detach(), last_out], dim=1))  # (B, L + 1, A)
+                bootstrap_actions = next_q.argmax(dim=-1).gather(1, bootstrap_index)  # (B, L)
             else:
-                selector = target_out
-            next_actions = self.q_net.q_values(selector).argmax(dim=-1)  # (B, L + 1)
-            bootstrap_actions = next_actions.gather(1, bootstrap_index)  # (B, L)
-            target_at_bootstrap = take_steps(target_out, bootstrap_index)  # (B, L, A[, atoms])
+                bootstrap_actions = self.q_net.q_values(target_out).argmax(dim=-1).gather(1, target_index)
+            target_at_bootstrap = take_steps(target_out, target_index)  # (B, L, A[, atoms])
             target_taken = take_actions(target_at_bootstrap, bootstrap_actions)  # (B, L[, atoms])
 
         taken = take_actions(online_out, actions)
