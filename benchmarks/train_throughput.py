@@ -31,7 +31,8 @@ smoke run of a couple of minutes). Parts, each optional:
   inside torch itself are listed apart (its optimizers read their step counters, which stay on the CPU).
 
 Options: ``--parts``, ``--agents``, ``--sizes``, ``--steps`` / ``--steps-227`` / ``--steps-vector``,
-``--warmup``, ``--repeats``, ``--profile-steps``, ``--threads`` (torch threads, default 1), ``--device``.
+``--warmup`` / ``--warmup-227``, ``--repeats``, ``--profile-steps``, ``--threads`` (torch threads, default 1),
+``--device``.
 """
 
 import argparse
@@ -230,7 +231,8 @@ def profile_agdqn(steps: int, warmup: int, seed: int, device: str) -> None:
         handles += _hook_ranges(net.q_head, f"{prefix}|{Q_HEAD}")
     stack = contextlib.ExitStack()
     for prefix, net in (("online", model.q_net), ("target", model.q_net_target)):
-        stack.enter_context(_patched(net, "unroll", _ranged(f"unroll|{prefix}")))
+        # unroll_frames: the training step's unrolls (unroll = preprocess + unroll_frames elsewhere).
+        stack.enter_context(_patched(net, "unroll_frames", _ranged(f"unroll|{prefix}")))
         stack.enter_context(_patched(net, "_preprocess", _ranged(f"{prefix}|{PREPROCESS}")))
     stack.enter_context(_patched(model.replay_buffer, "sample", _ranged("sample")))
     stack.enter_context(_patched(model, "_sequence_loss", _ranged("sequence_loss")))
@@ -444,6 +446,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps-227", type=int, default=100, help="env steps per agent and round at 227 px")
     parser.add_argument("--steps-vector", type=int, default=1000, help="env steps per agent and round (vectors)")
     parser.add_argument("--warmup", type=int, default=500, help="env steps before timing (= learning_starts)")
+    parser.add_argument("--warmup-227", type=int, default=100, help="the same at 227 px (rendering is slow)")
     parser.add_argument("--repeats", type=int, default=5, help="rounds (the median is reported)")
     parser.add_argument("--profile-steps", type=int, default=10, help="profiled training steps")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
@@ -453,7 +456,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.quick:
         args.steps, args.steps_227, args.steps_vector = 64, 16, 200
-        args.warmup, args.repeats, args.profile_steps = 64, 2, 2
+        args.warmup, args.warmup_227, args.repeats, args.profile_steps = 64, 32, 2, 2
     th.set_num_threads(args.threads)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"python {platform.python_version()}, torch {th.__version__}, {th.get_num_threads()} torch thread(s), "
@@ -461,10 +464,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"command: {' '.join([os.path.basename(sys.argv[0]), *(argv if argv is not None else sys.argv[1:])])}")
     if "throughput" in args.parts:
         for size in args.sizes:
-            steps = args.steps if size <= 64 else args.steps_227
-            print(f"\n{UAV_ID} at {size}x{size}: warm-up {args.warmup}, {args.repeats} rounds of {steps} steps",
+            steps, warmup = (args.steps, args.warmup) if size <= 64 else (args.steps_227, args.warmup_227)
+            print(f"\n{UAV_ID} at {size}x{size}: warm-up {warmup}, {args.repeats} rounds of {steps} steps",
                   flush=True)
-            rows = throughput(list(args.agents), UAV_ID, size, steps, args.warmup, args.repeats, args.seed,
+            rows = throughput(list(args.agents), UAV_ID, size, steps, warmup, args.repeats, args.seed,
                               args.device, LABELS)
             print_table(f"{UAV_ID}, {size}x{size} px, env steps/s with learning", rows)
     if "vector" in args.parts:
