@@ -187,3 +187,23 @@ def test_fixed_seed_trains_as_before(case: str, monkeypatch: pytest.MonkeyPatch)
     assert len(runs["new"][0]) == len(runs["reference"][0]) > 10
     np.testing.assert_allclose(runs["new"][0], runs["reference"][0], rtol=1e-5, atol=1e-7)
     th.testing.assert_close(runs["new"][1], runs["reference"][1], rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("policy", ["DRQNPolicy", "MlpDRQNPolicy"])
+def test_single_step_unroll_matches_the_batched_lstm(policy: str) -> None:
+    """One step (acting, the bootstrap step) runs torch.lstm_cell on nn.LSTM's weights: same values within 1e-6."""
+    model = make_model("drqn" if policy == "DRQNPolicy" else "mlp_drqn")
+    q_net = model.q_net
+    space = model.observation_space
+    rng = np.random.default_rng(0)
+    obs = th.as_tensor(rng.uniform(0, 255, (2, 3, *tuple(space.shape or ()))).astype(space.dtype))
+    start = q_net.make_state([th.randn(2, q_net.lstm_hidden_size), th.randn(2, q_net.lstm_hidden_size)])
+    with th.no_grad():
+        batched, batched_state = q_net.unroll(obs, start)  # 3 steps: nn.LSTM over the sequence
+        state, outputs = start, []
+        for t in range(3):
+            out, state = q_net.unroll(obs[:, t:t + 1], state)  # one step at a time: torch.lstm_cell
+            outputs.append(out)
+    th.testing.assert_close(th.cat(outputs, dim=1), batched, rtol=1e-6, atol=1e-6)
+    for a, b in zip(state, batched_state):
+        th.testing.assert_close(a, b, rtol=1e-6, atol=1e-6)

@@ -252,8 +252,9 @@ class RecurrentQNetwork(nn.Module):
         encoded = encoded.unflatten(0, (batch, steps))
         state = self.make_state(state)
         h, c = state_field(state, "h"), state_field(state, "c")
-        if not self.encoder.uses_hidden and len(state) == 2:
-            # Nothing depends on the previous step: encode every frame at once, one LSTM call.
+        if not self.encoder.uses_hidden and len(state) == 2 and steps > 1:
+            # Nothing depends on the previous step: encode every frame at once, one LSTM call. (A single step,
+            # acting or the bootstrap step of training, takes the cheaper torch.lstm_cell below.)
             features = self.encoder.attend(encoded.flatten(0, 1), None).unflatten(0, (batch, steps))
             core_out, (h_n, c_n) = self.lstm(features, (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous()))
             new_state = replace_state(state, h=h_n[0], c=c_n[0])
