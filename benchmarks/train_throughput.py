@@ -10,8 +10,10 @@ smoke run of a couple of minutes). Parts, each optional:
   ``DQN("CnnPolicy")`` with the ``ddqn`` entry's hyperparameters where DQN has them (same batch and train_freq,
   one frame per observation: the same work as our Double DQN) and sb3-contrib's
   ``RecurrentPPO("CnnLstmPolicy")`` with the experiments' ``ppo_lstm`` values on one env. Every agent gets its
-  own env and a warm-up of ``--warmup`` steps (``learning_starts`` is set to the warm-up, so learning is on for
-  every measured step; the replay buffer is sized to the run, which does not change the cost of a step); then
+  own env (at 227 px AG-DQN's glimpses are rescaled to keep their number and coverage, as the experiments'
+  ``--image-size`` does: 4 of 57 px) and a warm-up of ``--warmup`` steps (``learning_starts`` is set to the
+  warm-up, so learning is on for every measured step; the replay buffer is sized to the run, which does not change
+  the cost of a step); then
   ``--repeats`` rounds, each a block of ``--steps`` env steps per agent through ``learn(...,
   reset_num_timesteps=False)``, the agents taking turns in an order that rotates every round, so load from other
   processes hits them alike. Reported: the median env steps/s over the rounds and its ratio to SB3 DQN's
@@ -57,13 +59,16 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 import uav_env  # noqa: F401  (registers the env ids)
 from sb3_agdqn import AGDQN
 from sb3_agdqn.common import wrappers  # noqa: F401  (registers CartPoleNoVelocity-v1)
-from sb3_agdqn.experiments.studies import FALLBACK_CONFIGS, ZOO_ONLY_KEYS, load_entry
+from sb3_agdqn.experiments.studies import FALLBACK_CONFIGS, ZOO_ONLY_KEYS, load_entry, scaled_glimpse_size
 
 UAV_ID = "UAVObstacleAvoidanceSmall-v0"
 VECTOR_ID = "CartPoleNoVelocity-v1"
 IMAGE_AGENTS = ("agdqn", "darqn", "drqn", "ddqn", "sb3_dqn", "ppo_lstm")
+# Not run by default: our feed-forward loop on SB3 DQN's exact work (plain targets, no Double DQN forward).
+EXTRA_AGENTS = ("ddqn_single",)
 VECTOR_AGENTS = ("drqn", "ddqn", "sb3_dqn", "ppo_lstm")
 LABELS = {"agdqn": "AG-DQN", "darqn": "DARQN", "drqn": "DRQN", "ddqn": "Double DQN (ours)",
+          "ddqn_single": "ddqn key with double_q=False (ours)",
           "sb3_dqn": "SB3 DQN", "ppo_lstm": "RecurrentPPO (sb3-contrib)"}
 VECTOR_LABELS = {"drqn": "MlpDRQNPolicy (ours)", "ddqn": "MlpPolicy Double DQN (ours)", "sb3_dqn": "SB3 DQN MlpPolicy",
                  "ppo_lstm": "RecurrentPPO MlpLstmPolicy"}
@@ -87,19 +92,30 @@ def build(agent: str, env_id: str, image_size: int | None, buffer_size: int, lea
     vector = env_id == VECTOR_ID
     ddqn = zoo_entry("ddqn", env_id)
     env_kwargs = dict(ddqn.get("env_kwargs") or {})
-    if agent in ("agdqn", "darqn", "drqn", "ddqn"):
-        entry = zoo_entry(agent, env_id)
+    if agent in ("agdqn", "darqn", "drqn", "ddqn", "ddqn_single"):
+        entry = zoo_entry("ddqn" if agent == "ddqn_single" else agent, env_id)
         env_kwargs = dict(entry.get("env_kwargs") or {})
     if image_size is not None:
+        base_size = int(gym.spec(env_id).kwargs.get("image_size", image_size))
         env_kwargs["image_size"] = image_size
+        if agent == "agdqn" and "glimpse_size" in entry.get("policy_kwargs", {}):
+            # As the experiments' --image-size: the same K glimpses covering the same share of the image.
+            entry = copy.deepcopy(entry)
+            entry["policy_kwargs"]["glimpse_size"] = scaled_glimpse_size(
+                int(entry["policy_kwargs"]["glimpse_size"]), base_size, image_size)
     env = gym.make(env_id, **env_kwargs)
     common: dict[str, Any] = dict(seed=seed, device=device, verbose=0)
-    if agent in ("agdqn", "darqn", "drqn", "ddqn"):
+    if agent in ("agdqn", "darqn", "drqn", "ddqn", "ddqn_single"):
         kwargs = _algorithm_kwargs(entry)
         kwargs.update(buffer_size=buffer_size, learning_starts=learning_starts)
+        if agent == "ddqn_single":
+            kwargs["double_q"] = False
         ours = AGDQN(entry["policy"], env, **kwargs, **common)
         what = (f"{entry['policy']} batch {kwargs['batch_size']} x seq {ours.sequence_length} (+burn-in "
                 f"{ours.burn_in}), train_freq {kwargs['train_freq']}")
+        if agent == "agdqn":
+            encoder = ours.q_net.encoder
+            what += f", {encoder.n_glimpses} glimpses of {encoder.glimpse_size} px"
         model: BaseAlgorithm = ours
     elif agent == "sb3_dqn":
         accepted = set(DQN.__init__.__code__.co_varnames)
@@ -440,7 +456,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--parts", nargs="+", default=["throughput", "vector", "profile", "transfers"],
                         choices=["throughput", "vector", "profile", "transfers"])
-    parser.add_argument("--agents", nargs="+", default=list(IMAGE_AGENTS), choices=IMAGE_AGENTS)
+    parser.add_argument("--agents", nargs="+", default=list(IMAGE_AGENTS), choices=IMAGE_AGENTS + EXTRA_AGENTS,
+                        help=f"image agents (default: all but {', '.join(EXTRA_AGENTS)})")
     parser.add_argument("--sizes", nargs="+", type=int, default=[64, 227])
     parser.add_argument("--steps", type=int, default=500, help="env steps per agent and round at 64 px")
     parser.add_argument("--steps-227", type=int, default=100, help="env steps per agent and round at 227 px")
