@@ -16,8 +16,9 @@ smoke run of a couple of minutes). Parts, each optional:
   the cost of a step); then
   ``--repeats`` rounds, each a block of ``--steps`` env steps per agent through ``learn(...,
   reset_num_timesteps=False)``, the agents taking turns in an order that rotates every round, so load from other
-  processes hits them alike. Reported: the median env steps/s over the rounds and its ratio to SB3 DQN's
-  median.
+  processes hits them alike. Reported: the median env steps/s over the rounds, its ratio to SB3 DQN's
+  median, and the replay ratio (trained transitions per collected env step: batch x trained steps per sequence /
+  train_freq; RecurrentPPO: its epochs).
 - **vector**: the same on ``CartPoleNoVelocity-v1`` (registered by sb3_agdqn): ``MlpDRQNPolicy`` (the drqn key's
   entry), our ``MlpPolicy`` (the ddqn key's), SB3's ``DQN("MlpPolicy")`` (the ddqn entry's hyperparameters) and
   ``RecurrentPPO("MlpLstmPolicy")``.
@@ -48,13 +49,14 @@ import statistics
 import sys
 import time
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3 import DQN
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.type_aliases import TrainFreq
 
 import uav_env  # noqa: F401  (registers the env ids)
 from sb3_agdqn import AGDQN
@@ -84,6 +86,15 @@ def _algorithm_kwargs(entry: dict[str, Any]) -> dict[str, Any]:
 def zoo_entry(key: str, env_id: str) -> dict[str, Any]:
     """The zoo entry of ``key`` for ``env_id`` (``policy_kwargs`` evaluated)."""
     return load_entry(key, env_id)[0]
+
+
+def replay_ratio(model: BaseAlgorithm) -> float:
+    """Trained transitions per collected env step: sequences x trained steps / train_freq; PPO: its epochs."""
+    if isinstance(model, DQN):  # AGDQN too
+        frequency = cast(TrainFreq, model.train_freq).frequency  # converted by _setup_model
+        steps = int(model.sequence_length or 1) if isinstance(model, AGDQN) else 1
+        return model.batch_size * steps / frequency
+    return float(getattr(model, "n_epochs", 1))
 
 
 def build(agent: str, env_id: str, image_size: int | None, buffer_size: int, learning_starts: int, seed: int,
@@ -166,16 +177,18 @@ def throughput(agents: list[str], env_id: str, image_size: int | None, steps: in
     for agent in agents:
         median = statistics.median(rates[agent])
         rows.append(dict(agent=agent, label=labels[agent], median=median, low=min(rates[agent]),
+                         replay=replay_ratio(models[agent]),
                          high=max(rates[agent]), ratio=median / base))
     return rows
 
 
 def print_table(title: str, rows: list[dict[str, Any]]) -> None:
     print(f"\n### {title}\n")
-    print("| agent | env steps/s (median) | min - max | vs SB3 DQN |")
-    print("| --- | ---: | ---: | ---: |")
+    print("| agent | env steps/s (median) | min - max | vs SB3 DQN | trained transitions per env step |")
+    print("| --- | ---: | ---: | ---: | ---: |")
     for row in rows:
-        print(f"| {row['label']} | {row['median']:.1f} | {row['low']:.1f} - {row['high']:.1f} | {row['ratio']:.2f} |")
+        print(f"| {row['label']} | {row['median']:.1f} | {row['low']:.1f} - {row['high']:.1f} | {row['ratio']:.2f} | "
+              f"{row['replay']:g} |")
     by = {row["agent"]: row["median"] for row in rows}
     if "agdqn" in by and "drqn" in by:
         print(f"\nAG-DQN / DRQN: {by['agdqn'] / by['drqn']:.2f}x")
