@@ -26,7 +26,7 @@ from torch.nn import functional as F
 
 from sb3_agdqn.agdqn.policies import POLICY_ALIASES
 from sb3_agdqn.common.distributional import categorical_loss, categorical_projection
-from sb3_agdqn.common.policies import RecurrentQPolicy
+from sb3_agdqn.common.policies import RecurrentQPolicy, state_to_numpy
 from sb3_agdqn.common.sequence_buffer import PrioritizedSequenceReplayBuffer, SequenceReplayBuffer
 from sb3_agdqn.common.targets import n_step_targets, take_actions, take_steps
 from sb3_agdqn.common.type_aliases import RecurrentState, SequenceSamples
@@ -301,7 +301,7 @@ class AGDQN(DQN):
             cast(th.Tensor, obs), self._collection_state, episode_start, deterministic=False, epsilon=epsilon
         )
         self._state_before_action = (
-            tuple(s.cpu().numpy() for s in state_used) if self.replay_buffer.state_shapes else ()
+            state_to_numpy(state_used) if self.replay_buffer.state_shapes else ()
         )
         return actions, actions
 
@@ -420,10 +420,11 @@ class AGDQN(DQN):
             self.policy.optimizer.step()
             if isinstance(self.replay_buffer, PrioritizedSequenceReplayBuffer):
                 self.replay_buffer.update_priorities(data.indices, abs_td_errors, trained_mask)
-            losses.append(loss.item())
+            losses.append(loss.detach())
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/loss", float(np.mean(losses)))
+        # One device -> host copy per call, not per gradient step.
+        self.logger.record("train/loss", float(th.stack(losses).double().mean()) if losses else float("nan"))
         coverage = getattr(self.policy, "coverage", None)
         if coverage is not None:
             self.logger.record("train/glimpse_coverage", coverage)
@@ -446,31 +447,44 @@ class AGDQN(DQN):
         burn_in = self.burn_in
         start = self._start_state(data)
         online_state, target_state = start, start
-        observations = data.observations
+        # Preprocessed once for the burn-in, both networks and the bootstrap step (the same function of the frames).
+        frames = self.q_net.preprocess(data.observations)
         if burn_in > 0:
             with th.no_grad():
-                _, online_state = self.q_net.unroll(observations[:, :burn_in], start)
-                _, target_state = self.q_net_target.unroll(observations[:, :burn_in], start)
-        observations = observations[:, burn_in:]  # (B, L + 1, ...): the trained steps and the next observation
+                _, online_state = self.q_net.unroll_frames(frames[:, :burn_in], start)
+                _, target_state = self.q_net_target.unroll_frames(frames[:, :burn_in], start)
+        frames = frames[:, burn_in:]  # (B, L + 1, ...): the trained steps and the next observation
         actions = data.actions[:, burn_in:].long()
         rewards = data.rewards[:, burn_in:].float()
         terminated = data.terminated[:, burn_in:].float()
         mask = data.mask[:, burn_in:].float()
         steps = actions.shape[1]
 
-        online_out, _ = self.q_net.unroll(observations, online_state)
+        # Gradient only through the L trained steps; the online network's output on the last observation only
+        # picks the Double DQN bootstrap action, so that step runs without a graph (same values).
+        online_out, online_end = self.q_net.unroll_frames(frames[:, :steps], online_state)
         with th.no_grad():
-            target_out, _ = self.q_net_target.unroll(observations, target_state)
             returns, bootstrap_index, bootstrap_discount = n_step_targets(
                 rewards, terminated, mask, self.gamma, self.n_steps
             )
-            selector = online_out if self.double_q else target_out
-            next_actions = self.q_net.q_values(selector.detach()).argmax(dim=-1)  # (B, L + 1)
-            bootstrap_actions = next_actions.gather(1, bootstrap_index)  # (B, L)
-            target_at_bootstrap = take_steps(target_out, bootstrap_index)  # (B, L, A[, atoms])
+            if self.policy.is_recurrent:
+                target_out, _ = self.q_net_target.unroll_frames(frames, target_state)
+                target_index = bootstrap_index
+            else:
+                # Feed-forward: a trained step bootstraps from t + m with m >= 1, so the first observation only
+                # serves masked steps (m = 0, zero loss); the target network skips it.
+                target_out, _ = self.q_net_target.unroll_frames(frames[:, 1:], target_state)
+                target_index = (bootstrap_index - 1).clamp(min=0)
+            if self.double_q:
+                last_out, _ = self.q_net.unroll_frames(frames[:, steps:], online_end)
+                next_q = self.q_net.q_values(th.cat([online_out.detach(), last_out], dim=1))  # (B, L + 1, A)
+                bootstrap_actions = next_q.argmax(dim=-1).gather(1, bootstrap_index)  # (B, L)
+            else:
+                bootstrap_actions = self.q_net.q_values(target_out).argmax(dim=-1).gather(1, target_index)
+            target_at_bootstrap = take_steps(target_out, target_index)  # (B, L, A[, atoms])
             target_taken = take_actions(target_at_bootstrap, bootstrap_actions)  # (B, L[, atoms])
 
-        taken = take_actions(online_out[:, :steps], actions)
+        taken = take_actions(online_out, actions)
         if self.q_net.q_head.n_atoms == 1:
             target_q = returns + bootstrap_discount * target_taken
             per_step = F.smooth_l1_loss(taken, target_q, reduction="none")

@@ -224,6 +224,13 @@ class RecurrentQNetwork(nn.Module):
         processed = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
         return cast(th.Tensor, processed).float()  # Box spaces: never a dict
 
+    def preprocess(self, observations: th.Tensor) -> th.Tensor:
+        """
+        Raw observations ``(B, T, *obs_shape)`` -> the float frames :meth:`unroll_frames` takes (uint8 images
+        divided by 255). The online and the target network preprocess alike, so a training step does it once.
+        """
+        return self._preprocess(observations.flatten(0, 1)).unflatten(0, observations.shape[:2])
+
     def unroll(self, observations: th.Tensor, state: RecurrentState) -> tuple[th.Tensor, RecurrentState]:
         """
         Run the network over a sequence (no resets inside it).
@@ -233,16 +240,21 @@ class RecurrentQNetwork(nn.Module):
         :return: the head outputs ``(B, T, n_actions)`` (or ``(B, T, n_actions, n_atoms)`` log-probabilities
             for C51) and the state after the last step
         """
-        batch, steps = observations.shape[:2]
-        encoded = self.encoder.encode_frames(self._preprocess(observations.flatten(0, 1)))
+        return self.unroll_frames(self.preprocess(observations), state)
+
+    def unroll_frames(self, frames: th.Tensor, state: RecurrentState) -> tuple[th.Tensor, RecurrentState]:
+        """:meth:`unroll` on frames already preprocessed by :meth:`preprocess` ``(B, T, ...)``."""
+        batch, steps = frames.shape[:2]
+        encoded = self.encoder.encode_frames(frames.flatten(0, 1))
         if self.lstm is None:
             features = self.encoder.attend(encoded, None)
             return self.q_head(features).unflatten(0, (batch, steps)), ()
         encoded = encoded.unflatten(0, (batch, steps))
         state = self.make_state(state)
         h, c = state_field(state, "h"), state_field(state, "c")
-        if not self.encoder.uses_hidden and len(state) == 2:
-            # Nothing depends on the previous step: encode every frame at once, one LSTM call.
+        if not self.encoder.uses_hidden and len(state) == 2 and steps > 1:
+            # Nothing depends on the previous step: encode every frame at once, one LSTM call. (A single step,
+            # acting or the bootstrap step of training, takes the cheaper torch.lstm_cell below.)
             features = self.encoder.attend(encoded.flatten(0, 1), None).unflatten(0, (batch, steps))
             core_out, (h_n, c_n) = self.lstm(features, (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous()))
             new_state = replace_state(state, h=h_n[0], c=c_n[0])
