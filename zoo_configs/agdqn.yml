@@ -62,7 +62,7 @@ UAVObstacleAvoidanceSmall-v0: &uav_small
   burn_in: 2                     # not in the paper
   start_state: stored            # not in the paper
   n_steps: 3                     # issue 15 recipe (docs/results/recipe): 3-step returns inside the windows; 3 seeds
-                                 # of DRQN at 20k: 0.85 / 0.80 / see there, against 0.95 / 0.875 / 0.475 at 1 step
+                                 # of DRQN at 20k: 0.85 / 0.80 / 0.90, against 0.95 / 0.875 / 0.475 at 1 step
   callback:
     - sb3_agdqn.common.callbacks.EpisodeMetricsCallback:
         gamma: 0.999
