@@ -4,7 +4,6 @@ episodes of the eval env (for the UAV configs: unseen layouts) and, for the UAV 
 on the same episodes with a paired (McNemar) comparison; written to ``final_eval.json`` in the run folder.
 """
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -12,16 +11,8 @@ import numpy as np
 
 from sb3_agdqn.common.evaluation import episode_means, evaluate_episodes
 from sb3_agdqn.common.uav import AlwaysForwardPolicy, is_uav
+from sb3_agdqn.experiments.runs import write_json
 from sb3_agdqn.experiments.stats import mcnemar_exact_p
-
-
-def _plain(value: Any) -> Any:
-    """A JSON value as it is (``4`` stays a number, ``(64, 64)`` a list); anything else as its text."""
-    if isinstance(value, (tuple, list)):
-        return [_plain(item) for item in value]
-    if value is None or isinstance(value, (bool, int, float, str)):
-        return value
-    return str(value)
 
 
 def final_evaluation(model: Any, env_id: str, env_kwargs: dict[str, Any], n_episodes: int, save_path: Path) -> dict:
@@ -51,7 +42,7 @@ def final_evaluation(model: Any, env_id: str, env_kwargs: dict[str, Any], n_epis
     env.close()
     summary: dict[str, Any] = {
         "env_id": env_id,
-        "env_kwargs": {key: _plain(value) for key, value in (env_kwargs or {}).items()},
+        "env_kwargs": dict(env_kwargs or {}),
         "episodes": n_episodes,
         "success_rate": means["success_rate"],
         "mean_return": means["return"],
@@ -72,7 +63,7 @@ def final_evaluation(model: Any, env_id: str, env_kwargs: dict[str, Any], n_epis
             "forward_only_successes": forward_only,
             "mcnemar_exact_p": mcnemar_exact_p(agent_only, forward_only),
         }
-    (save_path / "final_eval.json").write_text(json.dumps(summary, indent=2))
+    write_json(save_path / "final_eval.json", summary)  # atomic; numpy and tuples as JSON values
     print(
         f"Final evaluation on {n_episodes} episodes of {env_id} {summary['env_kwargs']}: "
         f"success rate {summary['success_rate']:.1%}, mean return {summary['mean_return']:.2f}, "
