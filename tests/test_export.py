@@ -105,6 +105,17 @@ def test_episode_parity_with_the_issue16_remedies(tmp_path, timing):
     env.close()
 
 
+def test_episode_parity_with_the_saliency_remedy(tmp_path):
+    """Saliency maps (replicate padding, spatial softmax) place the glimpses from the frame, in the export too."""
+    env = make_env("AGDQNPolicy")
+    model = make_model("AGDQNPolicy", env, remedies=["saliency", "centre", "detach"],
+                       glimpse_kwargs={**policy_kwargs_for("AGDQNPolicy")["glimpse_kwargs"], "saliency_map_size": 8})
+    onnx_paths = export_policy(model.policy.q_net, tmp_path / "p.onnx", "onnx")
+    ts_paths = export_policy(model.policy.q_net, tmp_path / "p.pt", "torchscript")
+    assert check_episode(model, env, onnx_paths, ts_paths) >= 1
+    env.close()
+
+
 @pytest.mark.parametrize("head", [dict(n_atoms=51), dict(dueling=True), dict(noisy=True)])
 def test_episode_parity_heads(tmp_path, head):
     """C51 (expected Q-values), dueling and noisy (mean weights) heads export too."""

@@ -14,6 +14,8 @@ from sb3_agdqn.nets.agdqn.gist import GistNetwork
 from sb3_agdqn.nets.agdqn.spatial_transformer import SpatialTransformer, initial_locations, inside_extent
 
 IMAGE, K, G = 36, 4, 8
+# The remedies that combine: "saliency" replaces the Emission Network the gist feeds (tests/test_saliency.py).
+PAPER_SUITE = tuple(name for name in REMEDIES if name != "saliency")
 FAST = dict(learning_starts=20, buffer_size=300, batch_size=4, train_freq=2, target_update_interval=20)
 
 
@@ -243,7 +245,7 @@ def test_the_paper_default_keeps_one_parameter_group() -> None:
 @pytest.mark.parametrize(
     "policy",
     [dict(remedies=("detach",)), dict(remedies=("gist",)), dict(remedies=("centre",)), dict(remedies=("retina",)),
-     dict(emission_lr_multiplier=5.0), dict(remedies=REMEDIES, emission_lr_multiplier=5.0,
+     dict(emission_lr_multiplier=5.0), dict(remedies=PAPER_SUITE, emission_lr_multiplier=5.0,
                                              glimpse_kwargs={"gist_to_gating": True}),
      dict(remedies=("gist", "detach"), glimpse_kwargs={"gist_timing": "current"})],
     ids=["detach", "gist", "centre", "retina", "emission_lr", "all", "gist_current"],

@@ -15,8 +15,8 @@ only the RecurrentPPO peer, which has no YAML, uses :data:`FALLBACK_CONFIGS` (``
   the coverages 8 / 32 / 48 % (:func:`glimpse_settings`).
 - ``extensions`` (Fig. 9): AG-DQN alone, with dueling, PER, noisy nets, C51, each alone, and all together.
 - ``remedies`` (issue 16, beyond the paper): AG-DQN as in the paper and with each remedy for glimpses that do not
-  look at the scene, alone (``detach``, ``gist``, ``gist_current``, ``centre``, ``retina``, ``emission_lr``), and
-  all together (the gist at the paper's timing); every
+  look at the scene, alone (``detach``, ``gist``, ``gist_current``, ``centre``, ``retina``, ``emission_lr``,
+  ``saliency``), saliency with the centre layout, and the first five together (the gist at the paper's timing); every
   entry logs the location gradients per path (``glimpse_diagnostics``).
 - ``ablations`` (the paper's future work): AG-DQN with one component off in turn: attention, gating, emission
   (fixed glimpses), second LSTM.
@@ -151,6 +151,9 @@ STUDIES: dict[str, list[StudyEntry]] = {
         _remedy("emission_lr", f"AG-DQN, emission lr x{EMISSION_LR_MULTIPLIER:g}",
                 emission_lr_multiplier=EMISSION_LR_MULTIPLIER),
         _remedy("all", "AG-DQN, all five remedies", **ALL_REMEDIES),
+        _remedy("saliency", "AG-DQN, saliency maps of the frame place the glimpses", remedies=["saliency"]),
+        _remedy("saliency_centre", "AG-DQN, saliency placement with the centre layout",
+                remedies=["saliency", "centre"]),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),

@@ -21,6 +21,9 @@ Remedies of issue 16 (``remedies=(...)``; the default ``()`` is the paper's netw
               is emitted from (the state's ``locations`` then holds the step's own glimpses)
     "centre"  the initial layout covers the image centre and every g x g box stays inside the image
     "retina"  each glimpse is a stack of patches at ``retina_scales`` (1x and 2x), resampled to g x g
+    "saliency" L_t = soft-argmax of K maps computed from frame t (and h2_{t-1}) by a small CNN
+              (:class:`~sb3_agdqn.nets.agdqn.saliency.SaliencyEmission`), in place of the Emission Network; the
+              state's ``locations`` hold the step's own glimpses, as with ``gist_timing="current"``
 """
 
 import math
@@ -36,6 +39,7 @@ from sb3_agdqn.nets.agdqn.emission import EmissionNetwork
 from sb3_agdqn.nets.agdqn.extraction import ExtractionNetwork
 from sb3_agdqn.nets.agdqn.gating import GatingMechanism
 from sb3_agdqn.nets.agdqn.gist import GistNetwork
+from sb3_agdqn.nets.agdqn.saliency import SaliencyEmission
 from sb3_agdqn.nets.agdqn.spatial_transformer import (
     SpatialTransformer,
     centred_initial_locations,
@@ -75,7 +79,7 @@ class GlimpseStateWithoutLSTM2(NamedTuple):
 
 
 # The remedies of issue 16, by name (docs/architecture.md, "Remedies (issue 16)").
-REMEDIES = ("detach", "gist", "centre", "retina")
+REMEDIES = ("detach", "gist", "centre", "retina", "saliency")
 GIST_TIMINGS = ("next", "current")
 
 
@@ -151,6 +155,11 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         glimpses of frame t+1) or ``"current"`` (the gist of frame t and h2_{t-1} emit the glimpses of frame t
         itself, before they are cut; needs the second LSTM)
     :param retina_scales: remedy "retina": patch side multipliers, each resampled to g x g
+    :param saliency_map_size: remedy "saliency": side of the saliency maps (at most the image side)
+    :param saliency_channels: remedy "saliency": channels of the saliency CNN's hidden layers
+    :param saliency_prior_width: remedy "saliency": width of each glimpse's initial Gaussian prior (normalised
+        units, the image spans 2)
+    :param saliency_gain: remedy "saliency": initial weight of the frame's standardised maps against the prior
     """
 
     uses_hidden = True
@@ -181,6 +190,10 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         gist_to_gating: bool = False,
         gist_timing: str = "next",
         retina_scales: Sequence[int] = (1, 2),
+        saliency_map_size: int = 16,
+        saliency_channels: int = 16,
+        saliency_prior_width: float = 0.5,
+        saliency_gain: float = 1.0,
     ) -> None:
         remedies = check_remedies(remedies)
         if n_glimpses < 1:
@@ -217,7 +230,14 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
             raise ValueError("`gist_timing='current'` needs the second LSTM (`use_second_lstm=True`)")
         # "current": the state's locations are those the step cut, emitted in attend from the step's frame.
         self.gist_timing = gist_timing
-        self.emits_for_current_frame = self.gist is not None and gist_timing == "current" and use_emission
+        self.use_saliency = "saliency" in remedies
+        if self.use_saliency and (self.gist is not None or not use_emission):
+            raise ValueError(
+                "the remedy 'saliency' replaces the Emission Network: it cannot be combined with the remedy 'gist' "
+                "or with `use_emission=False`"
+            )
+        self.emits_for_current_frame = use_emission and (
+            self.use_saliency or (self.gist is not None and gist_timing == "current"))
         scales = tuple(int(s) for s in retina_scales) if "retina" in remedies else (1,)
         self.spatial_transformer = SpatialTransformer(glimpse_size, scales=scales)
         # Off by default (zero cost): AGDQN(glimpse_diagnostics=True) switches it on during training.
@@ -254,14 +274,22 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         self.register_buffer("init_locations", layout.float())
         self.second_lstm = nn.LSTMCell(hidden_dim, second_lstm_size) if use_second_lstm else None
         self.second_lstm_size = second_lstm_size
-        emission_input = (second_lstm_size if use_second_lstm else hidden_dim) + (gist_dim if self.gist else 0)
-        self.emission = EmissionNetwork(
-            emission_input,
-            n_glimpses,
-            net_arch=tuple(emission_net_arch),
-            init_locations=self.init_locations,
-            extent=extent,
-        )
+        memory_size = second_lstm_size if use_second_lstm else hidden_dim
+        self.emission: EmissionNetwork | SaliencyEmission
+        if self.use_saliency:
+            self.emission = SaliencyEmission(
+                n_channels, (height, width), n_glimpses, self.init_locations, condition_dim=memory_size,
+                map_size=saliency_map_size, hidden_channels=saliency_channels, prior_width=saliency_prior_width,
+                gain=saliency_gain, extent=extent,
+            )
+        else:
+            self.emission = EmissionNetwork(
+                memory_size + (gist_dim if self.gist else 0),
+                n_glimpses,
+                net_arch=tuple(emission_net_arch),
+                init_locations=self.init_locations,
+                extent=extent,
+            )
         self.state_type = GlimpseState if use_second_lstm else GlimpseStateWithoutLSTM2
 
     def extra_state_shapes(self) -> tuple[tuple[int, ...], ...]:
@@ -310,7 +338,13 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         return g_t, report
 
     def _current_locations(self, encoded: th.Tensor, state: RecurrentState) -> th.Tensor:
-        """``gist_timing="current"``: L_t = Emission([h2_{t-1}, Gist(frame_t)]), for the frame it is cut from."""
+        """
+        L_t for the frame it is cut from: ``Saliency(frame_t, h2_{t-1})`` (remedy "saliency"; ``h1_{t-1}`` without
+        the second LSTM), or ``Emission([h2_{t-1}, Gist(frame_t)])`` (``gist_timing="current"``).
+        """
+        if isinstance(self.emission, SaliencyEmission):
+            memory = state_field(state, "h" if self.second_lstm is None else "h2")
+            return self.emission(encoded, memory)
         assert self.gist is not None
         return self.emission(th.cat([state_field(state, "h2"), self.gist(encoded)], dim=-1))
 
@@ -319,9 +353,11 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
             # The state still holds h2_{t-1}: the same L_t as attend (recomputed: the interface passes no
             # intermediate results), stored as the step's glimpses; then LSTM2 steps.
             if encoded is None:
-                raise ValueError("the remedy 'gist' needs this step's frames in `advance(state, encoded)`")
+                raise ValueError(
+                    "the remedies 'gist' and 'saliency' need this step's frames in `advance(state, encoded)`")
             locations = self._current_locations(encoded, state)
-            assert self.second_lstm is not None  # checked in __init__
+            if self.second_lstm is None:  # only the saliency remedy runs without it (checked in __init__)
+                return replace_state(state, locations=locations)
             h2, c2 = self.second_lstm(state_field(state, "h"), (state_field(state, "h2"), state_field(state, "c2")))
             return replace_state(state, h2=h2, c2=c2, locations=locations)
         h = state_field(state, "h")

@@ -30,6 +30,17 @@ def adaptive_pool_matrix(size: int, out: int) -> th.Tensor:
     return matrix
 
 
+def check_pooled_size(name: str, size: int, image_hw: tuple[int, int], minimum: int) -> None:
+    """A ``ValueError`` naming ``name`` unless ``size`` is an int in ``[minimum, smaller image side]``."""
+    if not isinstance(size, int) or size < minimum:
+        raise ValueError(f"`{name}` must be an int >= {minimum}, got {size!r}")
+    if size > min(image_hw):
+        raise ValueError(
+            f"`{name}` ({size}) must not exceed the image's smaller side ({min(image_hw)}); "
+            f"the image is {image_hw[0]}x{image_hw[1]}"
+        )
+
+
 class GistNetwork(nn.Module):
     """
     Coarse summary of a whole frame (EDRAM's context network).
@@ -45,13 +56,7 @@ class GistNetwork(nn.Module):
 
     def __init__(self, n_channels: int, image_hw: tuple[int, int], gist_size: int = 16, gist_dim: int = 64) -> None:
         super().__init__()
-        if not isinstance(gist_size, int) or gist_size < 4:
-            raise ValueError(f"`gist_size` must be an int >= 4, got {gist_size!r}")
-        if gist_size > min(image_hw):
-            raise ValueError(
-                f"`gist_size` ({gist_size}) must not exceed the image's smaller side ({min(image_hw)}); "
-                f"the image is {image_hw[0]}x{image_hw[1]}"
-            )
+        check_pooled_size("gist_size", gist_size, image_hw, minimum=4)
         if gist_dim < 1:
             raise ValueError(f"`gist_dim` must be >= 1, got {gist_dim}")
         self.gist_size, self.gist_dim = gist_size, gist_dim

@@ -1,0 +1,134 @@
+"""Issue 16, remedy "saliency": glimpse centres are the soft-argmax of maps computed from the frame itself."""
+
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from helpers import make_image_env, policy_kwargs_for
+from test_remedies import FAST, IMAGE, K, image_space, make_policy, random_obs, small_kwargs
+
+from sb3_agdqn import AGDQN, AGDQNPolicy
+from sb3_agdqn.nets.agdqn.saliency import SaliencyEmission, bin_centres
+from sb3_agdqn.nets.agdqn.spatial_transformer import inside_extent
+
+
+def frame_with_square(x0: int, y0: int, side: int = 8) -> th.Tensor:
+    """A grey ``(1, 1, 3, IMAGE, IMAGE)`` uint8 frame with one bright square whose top-left corner is (x0, y0)."""
+    frame = th.full((1, 1, 3, IMAGE, IMAGE), 100, dtype=th.uint8)
+    frame[..., y0 : y0 + side, x0 : x0 + side] = 250
+    return frame
+
+
+def cut_locations(policy: AGDQNPolicy, frame: th.Tensor) -> th.Tensor:
+    return policy.q_net.diagnostics(frame[:, 0], policy.initial_state(frame.shape[0])).locations
+
+
+def test_bin_centres_are_the_pixel_centres_of_equal_bins() -> None:
+    th.testing.assert_close(bin_centres(4, 1.0), th.tensor([-0.75, -0.25, 0.25, 0.75]))
+    th.testing.assert_close(bin_centres(2, 0.5), th.tensor([-0.25, 0.25]))
+
+
+def test_a_flat_frame_places_the_glimpses_by_the_prior_alone_near_the_initial_layout() -> None:
+    layout = th.tensor([[-0.5, -0.5], [0.5, -0.5], [-0.5, 0.5], [0.5, 0.5]])
+    emission = SaliencyEmission(3, (IMAGE, IMAGE), K, layout, map_size=12, prior_width=0.2)
+    flat = th.full((2, 3, IMAGE, IMAGE), 0.4)
+    with th.no_grad():
+        locations = emission(flat)
+    th.testing.assert_close(locations[0], locations[1])
+    assert float((locations[0] - layout).abs().max()) < 0.1  # a narrow prior: close to its centre
+    assert bool((locations[0].sign() == layout.sign()).all())
+
+
+def test_the_placement_follows_what_is_in_the_frame() -> None:
+    policy = make_policy(("saliency",))
+    left, right = cut_locations(policy, frame_with_square(2, 14)), cut_locations(policy, frame_with_square(26, 14))
+    assert float((left - right).abs().max()) * IMAGE / 2 > 0.5, "a moved object must move a glimpse"
+    # Unlike the paper's emission, which places the first step's glimpses from the state alone.
+    paper = make_policy()
+    th.testing.assert_close(cut_locations(paper, frame_with_square(2, 14)),
+                            cut_locations(paper, frame_with_square(26, 14)))
+
+
+def test_the_state_holds_the_glimpses_the_step_cut_and_the_memory_steers_them() -> None:
+    policy = make_policy(("saliency",))
+    frame = frame_with_square(10, 10)
+    start = policy.initial_state(1)
+    with th.no_grad():
+        _, after = policy.q_net.unroll(frame, start)
+        th.testing.assert_close(after.locations, cut_locations(policy, frame))
+        top_down = policy.q_net.encoder.emission.top_down
+        assert float(top_down.weight.abs().sum()) == 0.0  # zero at the start: the memory has no say yet
+        top_down.weight.normal_(generator=th.Generator().manual_seed(0))
+        remembered = policy.q_net.diagnostics(frame[:, 0], after).locations
+    assert not th.allclose(remembered, cut_locations(policy, frame)), "h2_{t-1} must reach the placement"
+
+
+def test_the_q_loss_gradient_reaches_the_saliency_cnn_through_the_sampler_only() -> None:
+    policy = make_policy(("saliency", "detach"))
+    encoder = policy.q_net.encoder
+    encoder.track_location_grads = True
+    out, _ = policy.q_net.unroll(random_obs(2, 3), policy.initial_state(2))
+    out.pow(2).sum().backward()
+    grads = encoder.gradient_diagnostics()
+    assert grads["grad_sampler"] > 0 and grads["grad_gating"] == 0.0
+    for name, parameter in encoder.emission.named_parameters():
+        if not name.startswith("top_down"):  # its weight starts at zero, so h2 gets no gradient at first: fine
+            assert parameter.grad is not None and float(parameter.grad.abs().sum()) > 0, name
+
+
+def test_centre_keeps_saliency_boxes_inside_the_image() -> None:
+    policy = make_policy(("saliency", "centre"))
+    extent = th.tensor(inside_extent(8, (IMAGE, IMAGE)))
+    with th.no_grad():
+        policy.q_net.encoder.emission.gain.mul_(50.0)  # sharp maps: placements at the extreme bins
+        state = policy.initial_state(3)
+        for t in range(10):
+            _, state = policy.q_net.unroll(random_obs(3, 1, seed=t), state)
+            assert bool((state.locations.abs() <= extent + 1e-6).all()), f"a glimpse box left the image at step {t}"
+
+
+def test_without_the_second_lstm_the_saliency_reads_lstm1() -> None:
+    policy = make_policy(("saliency",), glimpse_kwargs={"use_second_lstm": False})
+    lstm1_size = policy.initial_state(1).h.shape[-1]
+    assert policy.q_net.encoder.emission.top_down.in_features == lstm1_size
+    _, state = policy.predict(random_obs(1).numpy())
+    assert state[-1].shape == (1, K, 2)
+
+
+def test_learn_save_load_and_predict_agree(tmp_path) -> None:
+    model = AGDQN("AGDQNPolicy", make_image_env(IMAGE), policy_kwargs=small_kwargs(("saliency", "centre")), seed=0,
+                  glimpse_diagnostics=True, **FAST)
+    model.learn(40)
+    model.save(tmp_path / "model.zip")
+    loaded = AGDQN.load(tmp_path / "model.zip")
+    obs = random_obs(1, 3, seed=1).numpy()
+    state_a = state_b = None
+    for t in range(3):
+        act_a, state_a = model.predict(obs[:, t], state_a, episode_start=np.array([t == 0]), deterministic=True)
+        act_b, state_b = loaded.predict(obs[:, t], state_b, episode_start=np.array([t == 0]), deterministic=True)
+        np.testing.assert_array_equal(act_a, act_b)
+        np.testing.assert_allclose(state_a[-1], state_b[-1], rtol=1e-6, atol=1e-7)
+
+
+def test_emission_lr_multiplier_applies_to_the_saliency_module() -> None:
+    policy = make_policy(("saliency",), emission_lr_multiplier=4.0)
+    groups = policy.optimizer.param_groups
+    assert {id(p) for p in groups[1]["params"]} == {id(p) for p in policy.q_net.encoder.emission.parameters()}
+
+
+@pytest.mark.parametrize(
+    ("remedies", "glimpse", "message"),
+    [
+        (["saliency", "gist"], {}, "cannot be combined with the remedy 'gist'"),
+        (["saliency"], {"use_emission": False}, "cannot be combined"),
+        (["saliency"], {"saliency_map_size": 64}, r"`saliency_map_size` \(64\) must not exceed"),
+        (["saliency"], {"saliency_map_size": 1}, "`saliency_map_size` must be an int >= 2"),
+        (["saliency"], {"saliency_prior_width": 0.0}, "`saliency_prior_width` must be > 0"),
+    ],
+)
+def test_bad_saliency_values_raise_clear_errors(remedies: list, glimpse: dict, message: str) -> None:
+    kwargs = policy_kwargs_for("AGDQNPolicy")
+    kwargs["remedies"] = remedies
+    kwargs["glimpse_kwargs"] = {**kwargs["glimpse_kwargs"], **glimpse}
+    with pytest.raises(ValueError, match=message):
+        AGDQNPolicy(image_space(), spaces.Discrete(3), lambda _: 1e-3, **kwargs)
