@@ -202,11 +202,15 @@ def test_solver_run_reaches_finish(index):
 def test_twentieth_step_truncates_not_terminates():
     e = gym.make("UAVObstacleAvoidanceSmall-v0", image_size=SMALL)
     e.reset(seed=0, options={"layout": hand_layout()})
+    assert e.unwrapped.elapsed_steps == 0
     for k in range(20):
         _, r, term, trunc, _ = e.step(LEFT if k % 2 == 0 else RIGHT)
         assert not term and r == -1.0
         assert trunc == (k == 19)
+        assert e.unwrapped.elapsed_steps == k + 1
     e.close()
+    with pytest.raises(RuntimeError, match="call reset"):
+        _ = gym.make("UAVObstacleAvoidanceSmall-v0", image_size=SMALL).unwrapped.elapsed_steps
 
 
 def test_reward_values_configurable():

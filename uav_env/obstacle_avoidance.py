@@ -411,6 +411,13 @@ class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
             raise RuntimeError("call reset() before reading position")
         return self._flight.position.copy()
 
+    @property
+    def elapsed_steps(self) -> int:
+        """Steps flown in the current episode (the layout solver's time index for moving obstacles)."""
+        if self._flight is None:
+            raise RuntimeError("call reset() before reading elapsed_steps")
+        return int(self._flight.t)
+
     # pygame 2 key codes (SDL2 keycodes) of the arrow keys, so the mapping needs no pygame import.
     KEY_LEFT, KEY_RIGHT, KEY_UP = 1073741904, 1073741903, 1073741906
 

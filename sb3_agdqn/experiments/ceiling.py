@@ -134,13 +134,12 @@ class Imitation:
         """One episode: the expert's action with probability ``beta`` at each step, else the learner's."""
         obs, _ = env.reset(seed=reset_seed, options={"layout": layout})
         expert = self._expert_class(env.course, env.layout)
-        flight = env._flight
         state = self.q_net.initial_state(1)
         frames, masks, success, outcome = [], [], False, "time_out"
         self.q_net.train(False)
         for _ in range(env.course.max_steps):
             frame = np.ascontiguousarray(obs.transpose(2, 0, 1))
-            mask = expert.optimal_actions(flight.position, flight.t)
+            mask = expert.optimal_actions(env.position, env.elapsed_steps)
             frames.append(frame)
             masks.append(mask)
             with th.no_grad():
