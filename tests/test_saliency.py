@@ -87,12 +87,24 @@ def test_centre_keeps_saliency_boxes_inside_the_image() -> None:
             assert bool((state.locations.abs() <= extent + 1e-6).all()), f"a glimpse box left the image at step {t}"
 
 
-def test_without_the_second_lstm_the_saliency_reads_lstm1() -> None:
-    policy = make_policy(("saliency",), glimpse_kwargs={"use_second_lstm": False})
-    lstm1_size = policy.initial_state(1).h.shape[-1]
-    assert policy.q_net.encoder.emission.top_down.in_features == lstm1_size
-    _, state = policy.predict(random_obs(1).numpy())
-    assert state[-1].shape == (1, K, 2)
+@pytest.mark.parametrize("second_lstm", [True, False])
+def test_the_saliency_runs_once_per_step_and_the_state_keeps_what_was_cut(second_lstm: bool) -> None:
+    policy = make_policy(("saliency",), glimpse_kwargs={"use_second_lstm": second_lstm})
+    encoder = policy.q_net.encoder
+    memory = policy.initial_state(1).h2 if second_lstm else policy.initial_state(1).h  # h2_{t-1}, or h1_{t-1}
+    assert encoder.emission.top_down.in_features == memory.shape[-1]
+    calls = []
+    encoder.emission.register_forward_hook(lambda *_: calls.append(1))
+    with th.no_grad():
+        encoder.emission.top_down.weight.normal_(generator=th.Generator().manual_seed(0))  # the memory counts
+        state = policy.initial_state(1)
+        for t in range(3):
+            frame = frame_with_square(4 * t, 10)
+            cut = policy.q_net.diagnostics(frame[:, 0], state).locations
+            calls.clear()
+            _, state = policy.q_net.unroll(frame, state)
+            assert len(calls) == 1, "attend and advance of one step share one saliency pass"
+            th.testing.assert_close(state.locations, cut)  # emitted from the memory before the core stepped
 
 
 def test_learn_save_load_and_predict_agree(tmp_path) -> None:

@@ -94,6 +94,11 @@ def check_remedies(remedies: Sequence[str]) -> tuple[str, ...]:
     return names
 
 
+def _frame_key(encoded: th.Tensor) -> tuple[int, tuple[int, ...], tuple[int, ...]]:
+    """Identifies one step's frames across views (``encoded[:, t]`` is a new view object at each call)."""
+    return encoded.data_ptr(), tuple(encoded.shape), tuple(encoded.stride())
+
+
 class LocationGradStats:
     """
     Squared norms of the gradient reaching the glimpse locations, summed over the steps and backward passes
@@ -291,6 +296,8 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
                 extent=extent,
             )
         self.state_type = GlimpseState if use_second_lstm else GlimpseStateWithoutLSTM2
+        # The current-frame emitters' L_t from attend, for advance() of the same step (not recomputed).
+        self._emitted: tuple[tuple[int, tuple[int, ...], tuple[int, ...]], th.Tensor] | None = None
 
     def extra_state_shapes(self) -> tuple[tuple[int, ...], ...]:
         locations = (self.n_glimpses, 2)
@@ -309,8 +316,11 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         self, encoded: th.Tensor, state: RecurrentState | None
     ) -> tuple[th.Tensor, EncoderDiagnostics]:
         assert state is not None, "the Attention Mechanism needs LSTM1's previous hidden state"
-        locations = self._current_locations(encoded, state) if self.emits_for_current_frame else state_field(
-            state, "locations")
+        if self.emits_for_current_frame:
+            locations = self._current_locations(encoded, state)
+            self._emitted = (_frame_key(encoded), locations)  # advance() of this step stores them in the state
+        else:
+            locations = state_field(state, "locations")
         batch = encoded.shape[0]
         for_sampler, for_gating = locations, locations.detach() if self.detach_locations else locations
         if self.track_location_grads and locations.requires_grad and th.is_grad_enabled():
@@ -348,14 +358,24 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         assert self.gist is not None
         return self.emission(th.cat([state_field(state, "h2"), self.gist(encoded)], dim=-1))
 
+    def _emitted_locations(self, encoded: th.Tensor, state: RecurrentState) -> th.Tensor:
+        """The L_t that ``attend`` emitted for this step's frames, else computed again from ``state``."""
+        emitted, self._emitted = self._emitted, None
+        if emitted is not None and emitted[0] == _frame_key(encoded):
+            return emitted[1]
+        if self.second_lstm is None:
+            # The core has stepped: state.h is h1_t now, not the h1_{t-1} the locations were emitted from.
+            raise ValueError("advance() of the remedy 'saliency' without the second LSTM must follow attend()")
+        return self._current_locations(encoded, state)  # the state still holds h2_{t-1}
+
     def advance(self, state: RecurrentState, encoded: th.Tensor | None = None) -> RecurrentState:
         if self.emits_for_current_frame:
-            # The state still holds h2_{t-1}: the same L_t as attend (recomputed: the interface passes no
-            # intermediate results), stored as the step's glimpses; then LSTM2 steps.
+            # The step's own L_t (emitted in attend, from h2_{t-1} or h1_{t-1} and the frame) is stored as the
+            # step's glimpses; then LSTM2 steps.
             if encoded is None:
                 raise ValueError(
                     "the remedies 'gist' and 'saliency' need this step's frames in `advance(state, encoded)`")
-            locations = self._current_locations(encoded, state)
+            locations = self._emitted_locations(encoded, state)
             if self.second_lstm is None:  # only the saliency remedy runs without it (checked in __init__)
                 return replace_state(state, locations=locations)
             h2, c2 = self.second_lstm(state_field(state, "h"), (state_field(state, "h2"), state_field(state, "c2")))
