@@ -241,14 +241,43 @@ def test_the_paper_default_keeps_one_parameter_group() -> None:
     assert len(make_policy().optimizer.param_groups) == 1
 
 
+# -------------------------------------------------------------------------------------------- (g) where
+def test_where_tokens_tell_which_glimpse_saw_what_and_the_paper_tokens_cannot() -> None:
+    from sb3_agdqn.nets.agdqn.attention import GlimpseAttention
+
+    th.manual_seed(0)
+    features, h_prev = th.randn(2, K, 16), th.randn(2, 32)
+    locations = initial_locations(K).expand(2, K, 2)
+    swapped = features[:, [1, 0, 3, 2]]  # the same features, seen by the mirrored glimpses
+    for use_locations in (False, True):
+        attention = GlimpseAttention(16, 32, embed_dim=16, n_heads=2, use_locations=use_locations)
+        with th.no_grad():
+            context, _ = attention(features, h_prev, locations)
+            context_swapped, _ = attention(swapped, h_prev, locations)
+        if use_locations:
+            assert not th.allclose(context, context_swapped), "'where' must tell left from right"
+        else:
+            th.testing.assert_close(context, context_swapped)  # the paper's context pools the glimpses blindly
+    with pytest.raises(ValueError, match="the remedy 'where' needs the glimpse locations"):
+        GlimpseAttention(16, 32, embed_dim=16, n_heads=2, use_locations=True)(features, h_prev)
+
+
+def test_where_with_detach_leaves_the_locations_only_the_sampler_gradient() -> None:
+    grads = location_grads(make_policy(("where", "detach")))
+    assert grads["grad_sampler"] > 0 and grads["grad_gating"] == 0.0
+    grads = location_grads(make_policy(("where",)))
+    assert grads["grad_sampler"] > 0 and grads["grad_gating"] > 0
+
+
 # --------------------------------------------------------------------------------------- save and load
 @pytest.mark.parametrize(
     "policy",
     [dict(remedies=("detach",)), dict(remedies=("gist",)), dict(remedies=("centre",)), dict(remedies=("retina",)),
+     dict(remedies=("where", "centre")),
      dict(emission_lr_multiplier=5.0), dict(remedies=PAPER_SUITE, emission_lr_multiplier=5.0,
                                              glimpse_kwargs={"gist_to_gating": True}),
      dict(remedies=("gist", "detach"), glimpse_kwargs={"gist_timing": "current"})],
-    ids=["detach", "gist", "centre", "retina", "emission_lr", "all", "gist_current"],
+    ids=["detach", "gist", "centre", "retina", "where_centre", "emission_lr", "all", "gist_current"],
 )
 def test_save_load_round_trip_with_each_switch(tmp_path, policy: dict) -> None:
     remedies = tuple(policy.pop("remedies", ()))

@@ -15,6 +15,12 @@ over the heads (non-negative, sum 1 over K). The context adds the *mean token* a
 - the context stays informative even if the attention collapses onto one glimpse;
 - the ablation ``use_attention=False`` is then exactly "the residual alone" (mean of the tokens, uniform
   weights), so the switch removes only the attention and nothing else.
+
+The paper's tokens carry no location: the context, a weighted sum over the glimpses, is the same whichever glimpse
+saw an obstacle, so it cannot tell an obstacle on the left from one on the right (the location stream of the Gating
+Mechanism holds the K locations, but not which features came from which). Issue 16's remedy "where" adds, as RAM's
+glimpse network does ("what" + "where"), a linear embedding of each glimpse's location inside its token:
+``token_k = ReLU(W_r [f_k, h1_{t-1}] + W_l L_k)``.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ class GlimpseAttention(nn.Module):
     :param n_heads: number of attention heads.
     :param use_attention: ``False`` (ablation) replaces the attention by the mean of the reduced tokens
         and reports uniform weights; the reduction layer is kept.
+    :param use_locations: remedy "where": each token also embeds its glimpse's location ``(x, y)``.
     """
 
     def __init__(
@@ -44,6 +51,7 @@ class GlimpseAttention(nn.Module):
         embed_dim: int = 128,
         n_heads: int = 4,
         use_attention: bool = True,
+        use_locations: bool = False,
     ) -> None:
         super().__init__()
         if embed_dim % n_heads != 0:
@@ -52,20 +60,32 @@ class GlimpseAttention(nn.Module):
         self.use_attention = use_attention
         # FC reduction of [glimpse feature, h_{t-1}] -> one token per glimpse.
         self.reduction = nn.Sequential(nn.Linear(feature_dim + hidden_dim, embed_dim), nn.ReLU())
+        # Remedy "where": added before the reduction's ReLU (RAM's what + where). No bias: the reduction has one.
+        self.where = nn.Linear(2, embed_dim, bias=False) if use_locations else None
         # Built even when unused, so both settings have the same parameters (ablations can share weights).
         self.query = nn.Linear(hidden_dim, embed_dim)
         self.attention = nn.MultiheadAttention(embed_dim, n_heads, batch_first=True)
 
-    def forward(self, glimpse_features: th.Tensor, h_prev: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    def forward(
+        self, glimpse_features: th.Tensor, h_prev: th.Tensor, locations: th.Tensor | None = None
+    ) -> tuple[th.Tensor, th.Tensor]:
         """
         :param glimpse_features: ``(B, K, D)`` features of the K glimpses.
         :param h_prev: ``(B, H)`` first LSTM's hidden state of the previous step (zeros at an episode start).
+        :param locations: ``(B, K, 2)`` where the glimpses were cut; needed with ``use_locations``, else unused.
         :return: ``(context (B, embed_dim), weights (B, K))``; the weights sum to 1 over K.
         """
         check_attention_inputs(glimpse_features, h_prev, self.feature_dim, self.hidden_dim, "glimpse_features", "K")
         b, k, _ = glimpse_features.shape
         h_tiled = h_prev.unsqueeze(1).expand(b, k, self.hidden_dim)
-        tokens = self.reduction(th.cat([glimpse_features, h_tiled], dim=-1))  # (B, K, E)
+        if self.where is None:
+            tokens = self.reduction(th.cat([glimpse_features, h_tiled], dim=-1))  # (B, K, E)
+        else:
+            if locations is None or locations.shape != (b, k, 2):
+                got = None if locations is None else tuple(locations.shape)
+                raise ValueError(f"the remedy 'where' needs the glimpse locations (B, {k}, 2), got {got}")
+            linear, relu = self.reduction[0], self.reduction[1]
+            tokens = relu(linear(th.cat([glimpse_features, h_tiled], dim=-1)) + self.where(locations))
         mean_token = tokens.mean(dim=1)
         if not self.use_attention:
             return mean_token, tokens.new_full((b, k), 1.0 / k)

@@ -24,6 +24,8 @@ Remedies of issue 16 (``remedies=(...)``; the default ``()`` is the paper's netw
     "saliency" L_t = soft-argmax of K maps computed from frame t (and h2_{t-1}) by a small CNN
               (:class:`~sb3_agdqn.nets.agdqn.saliency.SaliencyEmission`), in place of the Emission Network; the
               state's ``locations`` hold the step's own glimpses, as with ``gist_timing="current"``
+    "where"   each glimpse's attention token embeds its location (RAM's what + where): the context then says
+              where the agent saw what; the paper's tokens, pooled over the glimpses, do not
 """
 
 import math
@@ -79,7 +81,7 @@ class GlimpseStateWithoutLSTM2(NamedTuple):
 
 
 # The remedies of issue 16, by name (docs/architecture.md, "Remedies (issue 16)").
-REMEDIES = ("detach", "gist", "centre", "retina", "saliency")
+REMEDIES = ("detach", "gist", "centre", "retina", "saliency", "where")
 GIST_TIMINGS = ("next", "current")
 
 
@@ -256,7 +258,8 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
             first_stride=extraction_first_stride,
         )
         self.attention = GlimpseAttention(
-            glimpse_features_dim, hidden_dim, embed_dim=attention_dim, n_heads=n_heads, use_attention=use_attention
+            glimpse_features_dim, hidden_dim, embed_dim=attention_dim, n_heads=n_heads, use_attention=use_attention,
+            use_locations="where" in remedies,
         )
         gist_in_gating = gist_dim if gist_to_gating else 0
         self.gating = GatingMechanism(
@@ -335,7 +338,8 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         # the step); the convolutions keep the layout and Flatten still reads in (C, h, w) order.
         glimpses = glimpses.flatten(0, 1).contiguous(memory_format=th.channels_last)
         features = self.extraction(glimpses).unflatten(0, (batch, self.n_glimpses))
-        context, weights = self.attention(features, state_field(state, "h"))
+        # The "where" tokens read the locations as an input feature, as the gating does ("detach" detaches both).
+        context, weights = self.attention(features, state_field(state, "h"), for_gating)
         if self.gist is not None and self.gist_to_gating:
             context = th.cat([context, self.gist(encoded)], dim=-1)
         g_t, gates = self.gating.gated(context, for_gating)
