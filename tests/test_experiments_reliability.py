@@ -6,6 +6,7 @@ import json
 import os
 import pickle
 import random
+import socket
 import subprocess
 import sys
 import time
@@ -18,7 +19,8 @@ pytest.importorskip("uav_env")
 
 from sb3_agdqn.experiments import build_specs, run_one
 from sb3_agdqn.experiments.envs import make_train_env
-from sb3_agdqn.experiments.runs import RunLocked, _acquire_lock, _alive, _load_or_create, _Run, algorithm_class
+from sb3_agdqn.experiments.locks import RunLocked, acquire_lock, alive, lock_text
+from sb3_agdqn.experiments.runs import _load_or_create, _Run, algorithm_class
 from sb3_agdqn.experiments.studies import StudyError, parse_set
 
 
@@ -126,19 +128,19 @@ def test_a_zombie_or_dead_lock_holder_holds_no_lock(tmp_path):
     run_dir.mkdir()
     child = subprocess.Popen([sys.executable, "-c", "pass"])
     deadline = time.time() + 10
-    while _alive(child.pid) and time.time() < deadline:  # exited but not reaped: a zombie
+    while alive(child.pid) and time.time() < deadline:  # exited but not reaped: a zombie
         time.sleep(0.05)
-    assert not _alive(child.pid)
+    assert not alive(child.pid)
     (run_dir / "lock").write_text(str(child.pid))
-    lock = _acquire_lock(run_dir)
-    assert lock.read_text() == str(os.getpid())
+    lock = acquire_lock(run_dir)  # an old lock holding only a pid: of this host
+    assert lock.read_text() == lock_text() == f"{socket.gethostname()}:{os.getpid()}"
     lock.unlink()
     child.wait()  # reaped: the pid is gone altogether
     (run_dir / "lock").write_text(str(child.pid))
-    _acquire_lock(run_dir).unlink()
+    acquire_lock(run_dir).unlink()
     (run_dir / "lock").write_text(str(os.getpid()))  # a live holder still locks
     with pytest.raises(RunLocked, match=f"being run by process {os.getpid()}"):
-        _acquire_lock(run_dir)
+        acquire_lock(run_dir)
 
 
 # ------------------------------------------------------------------------------------------ SIGKILL

@@ -32,6 +32,7 @@ import os
 import pickle
 import random
 import re
+import socket
 import warnings
 import zipfile
 from collections.abc import Callable
@@ -53,14 +54,15 @@ def atomic_write(path: str | Path, write: Callable[[Path], object]) -> None:
     """
     Write ``path`` through ``write(tmp_path)`` into a temporary file next to it, flush that to disk, then
     ``os.replace`` it: readers see the old file or the new one, never a partial one; if ``write`` raises,
-    the old file stays. A process killed while writing leaves only the temporary ``.<name>.tmp-<pid>``.
+    the old file stays. A process killed while writing leaves only the temporary ``.<name>.tmp-<host>-<pid>``
+    (named by host and process, so that processes of hosts sharing a folder never write the same one).
 
     :param path: destination
     :param write: writes the content to the path it gets (e.g. ``model.save``; the name keeps a suffix, so
         SB3 adds none)
     """
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp = path.with_name(f".{path.name}.tmp-{socket.gethostname()}-{os.getpid()}")
     try:
         write(tmp)
         fd = os.open(tmp, os.O_RDONLY)
@@ -79,7 +81,7 @@ def atomic_write_text(path: str | Path, text: str) -> None:
 
 
 def remove_temporary_files(folder: str | Path, prefix: str = "") -> list[Path]:
-    """Remove the ``.<name>.tmp-<pid>`` files a killed :func:`atomic_write` left in ``folder``; returns them."""
+    """Remove the ``.<name>.tmp-<host>-<pid>`` files a killed :func:`atomic_write` left in ``folder``; returns them."""
     removed = []
     for tmp in Path(folder).glob(f".{prefix}*.tmp-*"):
         if tmp.is_file():

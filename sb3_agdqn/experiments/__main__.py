@@ -3,7 +3,7 @@ Command line of the experiments::
 
     python -m sb3_agdqn.experiments list    [--study comparison] [--image-size 48]
     python -m sb3_agdqn.experiments compare --study comparison --seeds 0 1 2 --workers 2 [--algos agdqn ddqn]
-                                            [--device cpu|cuda|cuda:N|auto]
+                                            [--device cpu|cuda|cuda:N|auto] [--lock-timeout 600]
                                             [--steps 50000] [--eval-freq 2500] [--eval-episodes 20]
                                             [--image-size 64] [--set learning_starts:2000] [--out DIR]
     python -m sb3_agdqn.experiments report  --study comparison [--out DIR] [--thresholds 0.5 0.9]
@@ -29,6 +29,7 @@ import torch as th
 
 from sb3_agdqn.experiments.ceiling import ENCODERS, CeilingError, CeilingSpec, parse_env_set, run_ceilings, summarize
 from sb3_agdqn.experiments.failures import failures_markdown, study_failures
+from sb3_agdqn.experiments.locks import LOCK_TIMEOUT_S
 from sb3_agdqn.experiments.report import ReportError, make_report, read_anchors
 from sb3_agdqn.experiments.runs import RunSpecMismatch, check_device, run_study
 from sb3_agdqn.experiments.studies import DEFAULT_ENV_ID, STUDIES, StudyError, build_specs, describe, parse_set
@@ -39,6 +40,13 @@ def _positive(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
     return value
 
 
@@ -77,6 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
                          help="hyperparameter overrides (YAML values), for all algorithms having KEY or one "
                               "(KEY=VALUE: deprecated)")
     compare.add_argument("--workers", type=_positive, default=1, help="parallel runs (processes, at most the cores)")
+    compare.add_argument("--lock-timeout", type=_positive_float, default=LOCK_TIMEOUT_S, metavar="SECONDS",
+                         help="a run's lock held by another host is taken over once not refreshed for this long "
+                              f"(default {LOCK_TIMEOUT_S:.0f})")
     compare.add_argument("--out", type=Path, help="study folder (default docs/results/<study>)")
     compare.add_argument("--device", default="cpu",
                          help="torch device of the runs: cpu (default), cuda, cuda:<index> or auto (CUDA if present)")
@@ -166,7 +177,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(json.dumps([spec.to_json() for spec in specs], indent=2))
                 return 0
             results = run_study(specs, out / "runs", workers=args.workers, verbose=0 if args.quiet else 1,
-                                keep_buffer=args.keep_buffers, device=args.device)
+                                keep_buffer=args.keep_buffers, device=args.device, lock_timeout=args.lock_timeout)
             failed = [r for r in results if r["status"] in ("failed", "locked")]
             print(f"{len(results) - len(failed)}/{len(results)} runs done; report: "
                   f"python -m sb3_agdqn.experiments report --study {args.study} --out {out}")

@@ -50,6 +50,7 @@ from sb3_agdqn.common.checkpoints import atomic_write, atomic_write_text, restor
 from sb3_agdqn.common.evaluation import episode_means, evaluate_episodes
 from sb3_agdqn.common.glimpse_usage import GlimpseUsageRecorder, record_glimpse_usage
 from sb3_agdqn.experiments.envs import make_eval_env, make_train_env, restart_eval_env
+from sb3_agdqn.experiments.locks import LOCK_TIMEOUT_S, Heartbeat, RunLocked, acquire_lock, release_lock
 
 ALGORITHM_CLASSES: dict[str, str] = {
     "AGDQN": "sb3_agdqn.agdqn.agdqn:AGDQN",
@@ -176,10 +177,6 @@ class RunSpecMismatch(ValueError):
     """A run folder holds a run with another spec."""
 
 
-class RunLocked(RuntimeError):
-    """Another live process is running this run."""
-
-
 def write_json(path: Path, data: Any) -> None:
     """Atomically write ``data`` as indented JSON."""
     atomic_write_text(path, json.dumps(data, indent=2, default=_json_default) + "\n")
@@ -241,43 +238,6 @@ def write_evaluations(path: Path, timesteps: Sequence[float], episodes: dict[str
 
 def _isnan(value: Any) -> bool:
     return value is None or (isinstance(value, float) and math.isnan(value))
-
-
-# ---------------------------------------------------------------------------------------------- locking
-def _acquire_lock(run_dir: Path) -> Path:
-    lock = run_dir / "lock"
-    for _ in range(2):
-        try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-        except FileExistsError:
-            try:
-                pid = int(lock.read_text().strip() or 0)
-            except (OSError, ValueError):
-                pid = 0
-            if pid and _alive(pid):
-                raise RunLocked(f"{run_dir} is being run by process {pid}") from None
-            lock.unlink(missing_ok=True)  # stale: its process died
-            continue
-        with os.fdopen(fd, "w") as file:
-            file.write(str(os.getpid()))
-        return lock
-    raise RunLocked(f"could not lock {run_dir}")
-
-
-def _alive(pid: int) -> bool:
-    """Whether ``pid`` runs: a zombie (exited, not yet reaped: state Z or X in /proc/<pid>/stat) holds no lock."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return True  # no /proc (not Linux) or the process just went: kill(pid, 0) said it exists
-    state = stat.rpartition(")")[2].split()[:1]  # the command name in parentheses may hold spaces
-    return state not in (["Z"], ["X"])
 
 
 # ----------------------------------------------------------------------------------------------- runner
@@ -363,6 +323,13 @@ class _Run:
         self.next_checkpoint = spec.checkpoint_freq
         self.stop_after: int | None = None
         self.resume_notes: dict[str, Any] = dict(checkpoint_fallback=None, replay_buffer_lost=False)
+        self.heartbeat: Heartbeat | None = None
+
+    def check_lock(self) -> None:
+        """Before each write: raise :class:`RunLocked` if another process took this run's lock over."""
+        if self.heartbeat is not None and self.heartbeat.lost:
+            raise RunLocked(f"{self.dir}: its lock was taken over by another process (this one had not refreshed "
+                            f"it in time); stopping without writing")
 
     def clocks(self) -> tuple[float, float]:
         elapsed = time.perf_counter() - self.session_start
@@ -378,6 +345,7 @@ class _Run:
         recorder = GlimpseUsageRecorder(model, self.eval_env) if watch else None
         episodes = evaluate_episodes(model, self.eval_env, self.spec.eval_episodes, deterministic=True,
                                      step_callback=recorder)
+        self.check_lock()
         if recorder is not None:
             usage = recorder.summary()
             record_glimpse_usage(model.logger, usage)
@@ -402,6 +370,7 @@ class _Run:
                   f"discounted return {row['discounted_return']:.2f}, train {train_wall_s:.0f}s", flush=True)
 
     def checkpoint(self, model: BaseAlgorithm) -> None:
+        self.check_lock()
         start = time.perf_counter()
         t = model.num_timesteps
         folder = self.dir / f"checkpoint_{t:09d}"
@@ -463,7 +432,7 @@ def check_spec(run_dir: Path, spec: RunSpec, write: bool = False) -> None:
 
 def run_one(
     spec: RunSpec, runs_root: Path, verbose: int = 1, keep_buffer: bool = False, stop_after: int | None = None,
-    device: str = "cpu",
+    device: str = "cpu", lock_timeout: float = LOCK_TIMEOUT_S,
 ) -> dict[str, Any]:
     """
     Train one run to its budget, resuming from its checkpoint; a finished run is not rerun.
@@ -476,23 +445,28 @@ def run_one(
     :param stop_after: stop (as if killed, no ``final.json``) once this many steps are done: for tests
     :param device: torch device of the model (see :func:`check_device`); not part of the spec, so a run may
         resume on another device
+    :param lock_timeout: seconds after which a lock of another host that was not refreshed is stale (see
+        :mod:`~sb3_agdqn.experiments.locks`); this run refreshes its own every ``lock_timeout / 10`` seconds
     :return: ``run``, ``status`` (``finished`` or ``skipped``), ``num_timesteps``, ``train_wall_s``,
         ``resumed_from`` (steps of the checkpoint it resumed from, or ``None``)
+    :raises RunLocked: another process holds the run's lock, or took it over while this one trained
     """
     run_dir = Path(runs_root) / spec.run_id
     check_spec(run_dir, spec)
     if is_finished(run_dir, spec.n_timesteps):
         return dict(run=spec.run_id, status="skipped", num_timesteps=None, train_wall_s=None, resumed_from=None)
     run_dir.mkdir(parents=True, exist_ok=True)
-    lock = _acquire_lock(run_dir)
+    lock = acquire_lock(run_dir, lock_timeout)
+    heartbeat = Heartbeat(lock, lock_timeout / 10)
     train_env = eval_env = None
     try:
+        heartbeat.start()
         check_spec(run_dir, spec, write=True)
         cls = algorithm_class(spec.algo_class)
         train_env = make_train_env(spec.env_id, spec.env_kwargs, spec.n_envs, spec.seed, spec.frame_stack)
         eval_env = make_eval_env(spec.env_id, spec.env_kwargs, spec.eval_seed, spec.frame_stack)
         run = _Run(spec, run_dir, eval_env, verbose)
-        run.stop_after = stop_after
+        run.stop_after, run.heartbeat = stop_after, heartbeat
         model, resumed_from = _load_or_create(cls, spec, run, train_env, check_device(device))
         if model.num_timesteps < spec.n_timesteps:
             model.learn(spec.n_timesteps - model.num_timesteps, callback=CurveCallback(run),
@@ -507,6 +481,7 @@ def run_one(
         if keep_buffer:
             run.checkpoint(model)  # so a longer budget later resumes with the replay buffer
         train_wall_s, wall_s = run.clocks()
+        run.check_lock()
         atomic_write(run_dir / "model.zip", lambda tmp: model.save(tmp))
         final = dict(run=spec.run_id, status="finished", num_timesteps=model.num_timesteps,
                      train_wall_s=train_wall_s, wall_s=wall_s, resumed_from=resumed_from,
@@ -522,7 +497,8 @@ def run_one(
         for env in (train_env, eval_env):
             if env is not None:
                 env.close()
-        lock.unlink(missing_ok=True)
+        heartbeat.stop()
+        release_lock(lock)
 
 
 def _load_or_create(
@@ -608,11 +584,15 @@ def _load_checkpoint(
     return model, rng
 
 
-def _worker(spec: RunSpec, runs_root: str, verbose: int, keep_buffer: bool, device: str = "cpu") -> dict[str, Any]:
+def _worker(
+    spec: RunSpec, runs_root: str, verbose: int, keep_buffer: bool, device: str = "cpu",
+    lock_timeout: float = LOCK_TIMEOUT_S,
+) -> dict[str, Any]:
     th.set_num_threads(1)  # two runs share two cores
     start = time.perf_counter()
     try:
-        return run_one(spec, Path(runs_root), verbose=verbose, keep_buffer=keep_buffer, device=device)
+        return run_one(spec, Path(runs_root), verbose=verbose, keep_buffer=keep_buffer, device=device,
+                       lock_timeout=lock_timeout)
     except RunLocked as error:
         return dict(run=spec.run_id, status="locked", error=str(error))
     except Exception as error:  # one failed run must not stop the study
@@ -630,7 +610,7 @@ GITIGNORE = (
 
 def run_study(
     specs: Sequence[RunSpec], runs_root: Path, workers: int = 1, verbose: int = 1, keep_buffer: bool = False,
-    device: str = "cpu",
+    device: str = "cpu", lock_timeout: float = LOCK_TIMEOUT_S,
 ) -> list[dict[str, Any]]:
     """
     Run every spec (finished runs are skipped, the others resume), ``workers`` at a time in separate
@@ -642,9 +622,12 @@ def run_study(
     :param verbose: 1 prints progress
     :param keep_buffer: see :func:`run_one`
     :param device: torch device of every run (see :func:`check_device`), checked before any run starts
+    :param lock_timeout: see :func:`run_one`
     :return: one result dict per spec (``status``: finished, skipped, failed, locked)
     """
     check_device(device)
+    if not lock_timeout > 0:
+        raise ValueError(f"--lock-timeout must be > 0 seconds, got {lock_timeout}")
     cores = os.cpu_count() or 1
     if not 1 <= workers <= cores:
         raise ValueError(f"--workers must be in [1, {cores}] (CPU cores of this machine), got {workers}")
@@ -664,10 +647,11 @@ def run_study(
             todo.append(spec)
     if workers == 1:
         for spec in todo:
-            results.append(_report(_worker(spec, str(runs_root), verbose, keep_buffer, device), verbose))
+            results.append(_report(_worker(spec, str(runs_root), verbose, keep_buffer, device, lock_timeout), verbose))
         return results
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        futures = [pool.submit(_worker, spec, str(runs_root), verbose, keep_buffer, device) for spec in todo]
+        futures = [pool.submit(_worker, spec, str(runs_root), verbose, keep_buffer, device, lock_timeout)
+                   for spec in todo]
         for future in as_completed(futures):
             results.append(_report(future.result(), verbose))
     return results
