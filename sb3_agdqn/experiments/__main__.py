@@ -3,14 +3,15 @@ Command line of the experiments::
 
     python -m sb3_agdqn.experiments list    [--study comparison] [--image-size 48]
     python -m sb3_agdqn.experiments compare --study comparison --seeds 0 1 2 --workers 2 [--algos agdqn ddqn]
-                                            [--device cpu|cuda|cuda:N|auto] [--lock-timeout 600]
+                                            [--device cpu|cuda|cuda:N|auto] [--backend local|ray]
+                                            [--address auto|HOST:PORT] [--lock-timeout 600]
                                             [--steps 50000] [--eval-freq 2500] [--eval-episodes 20]
                                             [--image-size 64] [--set learning_starts:2000] [--out DIR]
     python -m sb3_agdqn.experiments report  --study comparison [--out DIR] [--thresholds 0.5 0.9]
     python -m sb3_agdqn.experiments failures --study comparison [--out DIR] [--episodes 100]
     python -m sb3_agdqn.experiments ceiling --encoders drqn cnn --seeds 0 1 2 [--env-set fov=120] [--out DIR]
                                             [--iterations 6] [--layouts 250] [--grad-steps 250] [--workers 2]
-                                            [--device cpu|cuda|cuda:N|auto]
+                                            [--device cpu|cuda|cuda:N|auto] [--backend local|ray] [--address A]
     python -m sb3_agdqn.experiments ceiling-report --out DIR
     python -m sb3_agdqn.experiments export-zoo --study comparison [--out DIR] --to ZOO_LOGS [--copy]
 
@@ -28,6 +29,7 @@ from typing import Any
 import torch as th
 
 from sb3_agdqn.experiments.ceiling import ENCODERS, CeilingError, CeilingSpec, parse_env_set, run_ceilings, summarize
+from sb3_agdqn.experiments.executors import BACKENDS, resolve_backend
 from sb3_agdqn.experiments.failures import failures_markdown, study_failures
 from sb3_agdqn.experiments.locks import LOCK_TIMEOUT_S
 from sb3_agdqn.experiments.report import ReportError, make_report, read_anchors
@@ -48,6 +50,25 @@ def _positive_float(text: str) -> float:
     if not value > 0:
         raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
     return value
+
+
+def _add_backend_options(parser: argparse.ArgumentParser) -> None:
+    """``--workers``, ``--backend`` and ``--address`` (``compare`` and ``ceiling``)."""
+    parser.add_argument("--workers", type=_positive, default=None,
+                        help="runs at a time (default 1; with --backend ray: all of them). Local: processes, at "
+                             "most the CPU cores; ray: tasks, any number (the cluster runs as many as it has CPUs)")
+    parser.add_argument("--backend", choices=BACKENDS, default=None,
+                        help="local: processes of this machine (default); ray: Ray tasks (pip install -e '.[ray]')")
+    parser.add_argument("--address", metavar="auto|HOST:PORT",
+                        help="the Ray cluster to run on (implies --backend ray; without it a local Ray instance "
+                             "is started); its nodes must mount --out at the same path")
+
+
+def _workers(args: argparse.Namespace, runs: int) -> int:
+    """``--workers``, or its default: 1 locally, every run with Ray."""
+    if args.workers is not None:
+        return int(args.workers)
+    return max(runs, 1) if args.backend == "ray" else 1
 
 
 def _study(text: str) -> str:
@@ -84,7 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--set", nargs="+", default=[], metavar="[ALGO.]KEY:VALUE",
                          help="hyperparameter overrides (YAML values), for all algorithms having KEY or one "
                               "(KEY=VALUE: deprecated)")
-    compare.add_argument("--workers", type=_positive, default=1, help="parallel runs (processes, at most the cores)")
+    _add_backend_options(compare)
     compare.add_argument("--lock-timeout", type=_positive_float, default=LOCK_TIMEOUT_S, metavar="SECONDS",
                          help="a run's lock held by another host is taken over once not refreshed for this long "
                               f"(default {LOCK_TIMEOUT_S:.0f})")
@@ -123,7 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
     ceiling.add_argument("--layouts", type=_positive, default=250, help="train layouts flown per iteration")
     ceiling.add_argument("--grad-steps", type=_positive, default=250, help="gradient steps per iteration")
     ceiling.add_argument("--eval-episodes", type=_positive, default=100, help="unseen layouts of the final test")
-    ceiling.add_argument("--workers", type=_positive, default=1, help="parallel runs (one torch thread each)")
+    _add_backend_options(ceiling)
     ceiling.add_argument("--device", default="cpu",
                          help="torch device of the runs: cpu (default), cuda, cuda:<index> or auto (CUDA if present)")
     ceiling.add_argument("--out", type=Path, default=Path("docs/results/ceiling"), help="output folder")
@@ -148,6 +169,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status (1 if a run failed, 2 for bad input)."""
     args = build_parser().parse_args(argv)
     try:
+        if args.command in ("compare", "ceiling"):
+            args.backend = resolve_backend(args.backend, args.address)
         if args.command == "list":
             for study in [args.study] if args.study else list(STUDIES):
                 print(describe(study, image_size=args.image_size, env_id=args.env))
@@ -158,7 +181,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  iterations=args.iterations, layouts_per_iteration=args.layouts,
                                  grad_steps=args.grad_steps, eval_episodes=args.eval_episodes)
                      for e in args.encoders for s in args.seeds]
-            run_ceilings(ceiling_specs, args.out, workers=args.workers, device=check_device(args.device))
+            run_ceilings(ceiling_specs, args.out, workers=_workers(args, len(ceiling_specs)),
+                         device=check_device(args.device), backend=args.backend, address=args.address)
             print((args.out / "results.md").read_text())
             return 0
         if args.command == "ceiling-report":
@@ -176,9 +200,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.dry_run:
                 print(json.dumps([spec.to_json() for spec in specs], indent=2))
                 return 0
-            results = run_study(specs, out / "runs", workers=args.workers, verbose=0 if args.quiet else 1,
-                                keep_buffer=args.keep_buffers, device=args.device, lock_timeout=args.lock_timeout)
-            failed = [r for r in results if r["status"] in ("failed", "locked")]
+            results = run_study(specs, out / "runs", workers=_workers(args, len(specs)),
+                                verbose=0 if args.quiet else 1, keep_buffer=args.keep_buffers, device=args.device,
+                                backend=args.backend, address=args.address, lock_timeout=args.lock_timeout)
+            failed = [r for r in results if r["status"] in ("failed", "locked", "crashed")]
             print(f"{len(results) - len(failed)}/{len(results)} runs done; report: "
                   f"python -m sb3_agdqn.experiments report --study {args.study} --out {out}")
             return 1 if failed else 0

@@ -27,6 +27,7 @@ from sb3_agdqn.agdqn.agdqn import AGDQN
 from sb3_agdqn.common.policies import RecurrentQPolicy
 from sb3_agdqn.common.uav import EPISODE_OUTCOMES, episode_outcome
 from sb3_agdqn.experiments.envs import import_env_packages
+from sb3_agdqn.experiments.executors import Crashed, check_backend, run_calls
 from sb3_agdqn.experiments.overrides import split_key_value
 from sb3_agdqn.experiments.runs import check_device, write_json
 from sb3_agdqn.experiments.stats import stratified_bootstrap_ci
@@ -280,18 +281,31 @@ def _run_one(spec: CeilingSpec, out_dir: str, device: str = "cpu") -> float:
     return float(Imitation(spec, device).run(Path(out_dir))["final_success_rate"])
 
 
-def run_ceilings(specs: list[CeilingSpec], out_dir: Path, workers: int = 1, device: str = "cpu") -> dict[str, Any]:
-    """Run every spec (skipping finished ones), ``workers`` at a time on ``device``, then write the table."""
-    check_device(device)
-    todo = [s for s in specs if not (out_dir / s.encoder / f"seed_{s.seed}" / "result.json").is_file()]
-    if workers == 1:
-        for spec in todo:
-            _run_one(spec, str(out_dir), device)
-    else:
-        from concurrent.futures import ProcessPoolExecutor
-        from multiprocessing import get_context
+def run_ceilings(
+    specs: list[CeilingSpec], out_dir: Path, workers: int = 1, device: str = "cpu", backend: str = "local",
+    address: str | None = None,
+) -> dict[str, Any]:
+    """
+    Run every spec (skipping finished ones), ``workers`` at a time on ``device``, then write the table.
 
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            for future in [pool.submit(_run_one, spec, str(out_dir), device) for spec in todo]:
-                future.result()
+    :param specs: the imitation runs
+    :param out_dir: the ceiling folder (with ``ray`` on a cluster: on a file system every node mounts at that path)
+    :param workers: runs at a time
+    :param device: torch device of every run
+    :param backend: ``local`` (processes of this machine; ``workers=1``: this process) or ``ray`` (Ray tasks,
+        see :mod:`~sb3_agdqn.experiments.executors`)
+    :param address: ``ray`` only: the cluster; ``None`` starts a local Ray instance
+    :raises CeilingError: a Ray task died (the other runs are kept; a rerun redoes that one)
+    """
+    check_device(device)
+    check_backend(backend, workers, address)
+    out_dir = Path(out_dir).absolute()  # Ray's workers do not share this process's working directory
+    todo = [s for s in specs if not (out_dir / s.encoder / f"seed_{s.seed}" / "result.json").is_file()]
+    crashed = []
+    for index, result in run_calls(_run_one, [(spec, str(out_dir), device) for spec in todo], workers, backend,
+                                   address):
+        if isinstance(result, Crashed):
+            crashed.append(f"{todo[index].encoder} seed {todo[index].seed}: {result.error}")
+    if crashed:
+        raise CeilingError("runs died before they finished (rerun to redo them): " + "; ".join(crashed))
     return summarize(out_dir)

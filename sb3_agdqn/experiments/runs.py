@@ -32,9 +32,7 @@ import shutil
 import time
 import traceback
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +48,7 @@ from sb3_agdqn.common.checkpoints import atomic_write, atomic_write_text, restor
 from sb3_agdqn.common.evaluation import episode_means, evaluate_episodes
 from sb3_agdqn.common.glimpse_usage import GlimpseUsageRecorder, record_glimpse_usage
 from sb3_agdqn.experiments.envs import make_eval_env, make_train_env, restart_eval_env
+from sb3_agdqn.experiments.executors import BackendError, Crashed, check_backend, run_calls
 from sb3_agdqn.experiments.locks import LOCK_TIMEOUT_S, Heartbeat, RunLocked, acquire_lock, release_lock
 
 ALGORITHM_CLASSES: dict[str, str] = {
@@ -610,28 +609,36 @@ GITIGNORE = (
 
 def run_study(
     specs: Sequence[RunSpec], runs_root: Path, workers: int = 1, verbose: int = 1, keep_buffer: bool = False,
-    device: str = "cpu", lock_timeout: float = LOCK_TIMEOUT_S,
+    device: str = "cpu", backend: str = "local", address: str | None = None, lock_timeout: float = LOCK_TIMEOUT_S,
 ) -> list[dict[str, Any]]:
     """
-    Run every spec (finished runs are skipped, the others resume), ``workers`` at a time in separate
-    processes (each with one torch thread); with ``workers=1`` in this process.
+    Run every spec (finished runs are skipped, the others resume), ``workers`` at a time, each with one torch
+    thread: with the ``local`` backend in separate processes of this machine (``workers=1``: in this process),
+    with ``ray`` as Ray tasks (:mod:`~sb3_agdqn.experiments.executors`).
 
     :param specs: the runs
-    :param runs_root: runs root folder
-    :param workers: parallel processes (at most the number of CPU cores)
+    :param runs_root: runs root folder (with ``ray`` on a cluster: on a file system every node mounts at that path)
+    :param workers: runs at a time: at most the CPU cores with ``local``, any number with ``ray`` (the cluster
+        runs as many at once as it has CPUs)
     :param verbose: 1 prints progress
     :param keep_buffer: see :func:`run_one`
     :param device: torch device of every run (see :func:`check_device`), checked before any run starts
+    :param backend: ``local`` or ``ray``
+    :param address: ``ray`` only: the cluster (``auto``, ``HOST:PORT``, ``ray://HOST:PORT``); ``None`` starts a
+        local Ray instance
     :param lock_timeout: see :func:`run_one`
-    :return: one result dict per spec (``status``: finished, skipped, failed, locked)
+    :return: one result dict per spec (``status``: finished, skipped, failed, locked, crashed: the Ray worker or
+        node running it died; the next invocation resumes it)
     """
     check_device(device)
     if not lock_timeout > 0:
         raise ValueError(f"--lock-timeout must be > 0 seconds, got {lock_timeout}")
+    check_backend(backend, workers, address)
     cores = os.cpu_count() or 1
-    if not 1 <= workers <= cores:
-        raise ValueError(f"--workers must be in [1, {cores}] (CPU cores of this machine), got {workers}")
-    runs_root = Path(runs_root)
+    if backend == "local" and not 1 <= workers <= cores:
+        raise BackendError(f"--workers must be in [1, {cores}] (CPU cores of this machine; more with --backend "
+                           f"ray on a cluster), got {workers}")
+    runs_root = Path(runs_root).absolute()  # Ray's workers do not share this process's working directory
     runs_root.mkdir(parents=True, exist_ok=True)
     if not (runs_root / ".gitignore").exists():
         atomic_write_text(runs_root / ".gitignore", GITIGNORE)
@@ -645,15 +652,12 @@ def run_study(
                 print(f"skip {spec.run_id} (finished)", flush=True)
         else:
             todo.append(spec)
-    if workers == 1:
-        for spec in todo:
-            results.append(_report(_worker(spec, str(runs_root), verbose, keep_buffer, device, lock_timeout), verbose))
-        return results
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        futures = [pool.submit(_worker, spec, str(runs_root), verbose, keep_buffer, device, lock_timeout)
-                   for spec in todo]
-        for future in as_completed(futures):
-            results.append(_report(future.result(), verbose))
+    calls = [(spec, str(runs_root), verbose, keep_buffer, device, lock_timeout) for spec in todo]
+    for index, result in run_calls(_worker, calls, workers, backend, address):
+        if isinstance(result, Crashed):
+            result = dict(run=todo[index].run_id, status="crashed",
+                          error=f"{result.error}; rerun the command to resume it from its last checkpoint")
+        results.append(_report(result, verbose))
     return results
 
 
