@@ -181,6 +181,25 @@ def test_optimize_runs_one_trial(tmp_path, monkeypatch, capsys):
         assert f"params_{name}" in header
 
 
+@pytest.mark.parametrize("storage", ["sqlite:///{}/sweep.db", "{}/sweep.log"])  # an RDB; Optuna's journal file
+def test_optimize_invocations_share_a_study_through_its_storage(storage, tmp_path, monkeypatch):
+    # Two invocations (as two hosts would run them) with the same --storage and --study-name: one study, 2 trials.
+    optuna = pytest.importorskip("optuna")
+    monkeypatch.chdir(tmp_path)
+    storage = storage.format(tmp_path)
+    for _ in range(2):
+        zoo.main(
+            ["optimize", "--algo", "drqn", "--env", CARTPOLE_NO_VELOCITY_ID, "-n", "100", "-f", "logs", *FAST,
+             "--n-trials", "1", "--n-evaluations", "1", "--eval-episodes", "1", "--no-optim-plots", "--verbose", "0",
+             "-params", "learning_starts:20", "--storage", storage, "--study-name", "shared"]
+        )  # fmt: skip
+    if storage.endswith(".log"):
+        storage = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage))
+    trials = optuna.load_study(study_name="shared", storage=storage).trials
+    assert len(trials) == 2 and len({t.number for t in trials}) == 2
+    assert all(t.state.is_finished() for t in trials)
+
+
 def test_sampled_params_build_a_model():
     optuna = pytest.importorskip("optuna")
     trial = optuna.trial.FixedTrial(
