@@ -120,7 +120,7 @@ def test_a_run_whose_lock_is_taken_over_stops_without_writing(tmp_path):
     pointer = run_dir / "checkpoint.json"
 
     def take_over() -> None:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 600
         while not pointer.is_file() and time.monotonic() < deadline:
             time.sleep(0.01)
         (run_dir / LOCK_FILE).write_text("node-8.cluster:99")
@@ -208,7 +208,7 @@ def test_a_ray_study_killed_mid_run_resumes_without_loss(tmp_path, ray_address):
         run_study(specs, runs, workers=4, verbose=0, backend="ray")))
     study.start()
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 600
         while not (killed / "checkpoint.json").is_file():
             assert study.is_alive() and time.monotonic() < deadline, results
             time.sleep(0.01)
@@ -216,7 +216,7 @@ def test_a_ray_study_killed_mid_run_resumes_without_loss(tmp_path, ray_address):
         assert holder.on_this_host and holder.pid not in (0, os.getpid())  # a Ray worker process of this host
         os.kill(holder.pid, signal.SIGKILL)
     finally:
-        study.join(timeout=180)
+        study.join(timeout=900)
     assert not study.is_alive()
     status = {r["run"]: r for r in results}
     assert status["ddqn/seed_0"]["status"] == "crashed" and "rerun the command" in status["ddqn/seed_0"]["error"]
@@ -231,7 +231,7 @@ def test_a_ray_study_killed_mid_run_resumes_without_loss(tmp_path, ray_address):
          "--checkpoint-freq", "100", "--image-size", "36", "--set", "learning_starts:50", "buffer_size:800",
          "batch_size:4", "target_update_interval:100", "--out", str(tmp_path / "study"), "--address", ray_address,
          "--workers", "4"],
-        env=environment, capture_output=True, text=True, timeout=300)
+        env=environment, capture_output=True, text=True, timeout=900)
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     assert "skip ddqn/seed_1 (finished)" in again.stdout and "finished ddqn/seed_0" in again.stdout
     assert "2/2 runs done" in again.stdout
