@@ -197,3 +197,32 @@ def test_compare_killed_with_sigkill_resumes_without_loss(tmp_path):
     assert models[0].exploration_decay == "exponential"
     for name in ("num_timesteps", "_n_updates", "_n_calls"):
         assert getattr(models[0], name) == getattr(models[1], name), name
+
+
+def test_killing_a_local_study_ends_its_worker_processes(tmp_path):
+    """SIGKILL of `compare --workers 2` must not leave its spawned workers training (they poll their parent)."""
+    import signal
+
+    from sb3_agdqn.experiments.locks import LOCK_FILE, parse_holder
+
+    out = tmp_path / "study"
+    command = [sys.executable, "-m", "sb3_agdqn.experiments", "compare", "--study", "comparison", "--algos", "ddqn",
+               "--seeds", "0", "1", "--steps", "100000", "--eval-freq", "50000", "--eval-episodes", "1",
+               "--image-size", "36", "--set", "learning_starts:50", "buffer_size:800", "batch_size:4",
+               "--out", str(out), "--workers", "2", "--quiet"]
+    study = subprocess.Popen(command, env={**os.environ, "OMP_NUM_THREADS": "1"}, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)
+    locks = [out / "runs" / "ddqn" / f"seed_{seed}" / LOCK_FILE for seed in (0, 1)]
+    deadline = time.monotonic() + 600
+    while not all(lock.is_file() and lock.read_text() for lock in locks):
+        assert study.poll() is None and time.monotonic() < deadline, "the two runs did not start"
+        time.sleep(0.1)
+    workers = [parse_holder(lock.read_text(), 0.0).pid for lock in locks]
+    study.send_signal(signal.SIGKILL)
+    study.wait()
+    deadline = time.monotonic() + 60
+    running = workers
+    while running and time.monotonic() < deadline:
+        time.sleep(0.2)
+        running = [pid for pid in workers if alive(pid)]
+    assert not running, f"workers {running} outlived the killed study"

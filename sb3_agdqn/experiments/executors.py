@@ -2,7 +2,8 @@
 Where the runs of ``compare`` and ``ceiling`` execute: this process, local processes, or tasks of Ray.
 
 - ``local`` (the default): ``workers=1`` runs them one after the other in this process; more run them in
-  that many spawned processes of this machine.
+  that many spawned processes of this machine, which exit when this process dies (a killed study leaves no run
+  going on; each resumes from its checkpoint at the next invocation).
 - ``ray``: every run is a Ray task asking for one CPU; at most ``workers`` are submitted at a time. Without an
   address ``ray.init()`` starts a local Ray instance for the command (and stops it at its end); ``address``
   (``auto``, ``HOST:PORT`` or ``ray://HOST:PORT``) joins an existing cluster, whose nodes then need this
@@ -13,7 +14,10 @@ Where the runs of ``compare`` and ``ceiling`` execute: this process, local proce
 """
 
 import contextlib
+import os
 import socket
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -24,6 +28,7 @@ from typing import Any
 BACKENDS = ("local", "ray")
 RAY_INSTALL = 'pip install -e ".[ray]"'
 CONNECT_TIMEOUT_S = 5.0  # for the reachability check of --address
+PARENT_POLL_S = 1.0  # how often a local worker checks that the process that started it still runs
 
 
 class BackendError(ValueError):
@@ -159,10 +164,28 @@ def run_calls(
         for index, call in enumerate(calls):
             yield index, function(*call)
     elif calls:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=exit_with_parent,
+                                 initargs=(os.getpid(),)) as pool:
             futures = {pool.submit(function, *call): index for index, call in enumerate(calls)}
             for future in as_completed(futures):
                 yield futures[future], future.result()
+
+
+def exit_with_parent(parent_pid: int, poll_s: float = PARENT_POLL_S) -> None:
+    """
+    In a local worker: a daemon thread ends this process once ``parent_pid`` is no longer its parent. Otherwise a
+    killed study's workers would train on, and take the queued runs the pool had already handed them.
+
+    :param parent_pid: the pid of the process that started the pool
+    :param poll_s: seconds between checks
+    """
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os._exit(1)  # as a kill would: the run resumes from its last checkpoint
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 def _ray_calls(
