@@ -317,6 +317,14 @@ def test_failures_classify_every_episode_end(tiny_study, capsys):
     assert "forward into obstacle" in capsys.readouterr().out
 
 
+def test_failures_write_into_a_new_folder_beside_the_runs(tiny_study, tmp_path):
+    root, _, _ = tiny_study
+    out = tmp_path / "elsewhere" / "failures"  # does not exist yet: it used to fail after all the episodes
+    assert main(["failures", "--study", "comparison", "--out", str(out), "--runs", str(root / "runs"),
+                 "--episodes", "2"]) == 0
+    assert (out / "failures.json").is_file() and (out / "failures.md").is_file()
+
+
 @pytest.mark.parametrize("use_emission", [False, True])
 def test_glimpse_usage_of_fixed_and_moving_glimpses(use_emission):
     from sb3_agdqn import AGDQN

@@ -72,6 +72,7 @@ def study_failures(out_dir: Path, n_episodes: int = 100, runs_root: Path | None 
         raise ValueError(f"`n_episodes` must be >= 1, got {n_episodes}")
     out_dir = Path(out_dir)
     groups = load_runs(Path(runs_root) if runs_root else out_dir / "runs")
+    out_dir.mkdir(parents=True, exist_ok=True)  # with --runs elsewhere it may not exist yet
     env_spec = study_env(groups)
     per_run: dict[str, dict[str, int]] = {}
     rows: dict[str, dict[str, float]] = {}
