@@ -39,8 +39,7 @@ UAVObstacleAvoidanceSmall-v0: &uav_small
   policy: DRQNPolicy
   # LSTM 128: CPU budget, as agdqn.yml.
   policy_kwargs: "dict(lstm_hidden_size=128, optimizer_kwargs=dict(amsgrad=True))"
-  n_timesteps: 40000             # CPU budget: AG-DQN ~25 min on a 2-core CPU; at 20k it had barely left always-forward
-                                 # (docs/results/probe_agdqn_40k, comparison_40k); the same budget for all four keys
+  n_timesteps: 20000             # CPU budget: AG-DQN ~15 min on a 2-core CPU (probes: success still rising at 16-20k)
   env_kwargs:                    # The CPU-sized task, the same for all four keys (docs/results/ceiling): 4 obstacles
     n_obstacles: 4               # (always-forward 41%) and a 120-degree camera, where imitation of the layout solver
     fov: 120                     # reaches >= 95%; at 10 obstacles / 90 degrees it stopped at 62-69%, at 6 / 120 at 76-79%
