@@ -226,6 +226,8 @@ def test_bad_arguments_give_clear_errors(capsys, tmp_path):
 
 # ---------------------------------------------------------------------------------------------- runner
 def test_tiny_study_writes_curves_and_skips_finished_runs(tiny_study):
+    from importlib import metadata
+
     root, specs, results = tiny_study
     assert sorted(r["status"] for r in results) == ["finished"] * 4
     for spec in specs:
@@ -234,7 +236,10 @@ def test_tiny_study_writes_curves_and_skips_finished_runs(tiny_study):
         assert [r["eval_step"] for r in rows] == [0, 100, 200]
         assert all(0 <= r["success_rate"] <= 1 and r["flight_distance"] >= 0 for r in rows)
         assert all(not math.isnan(r["discounted_return"]) for r in rows)
-        assert json.loads((run_dir / "final.json").read_text())["num_timesteps"] == 200
+        final = json.loads((run_dir / "final.json").read_text())
+        assert final["num_timesteps"] == 200
+        assert final["software"]["torch"] == metadata.version("torch")  # what trained it, for reproduction
+        assert final["software"]["python"] and "git_commit" in final["software"]
         assert not list(run_dir.glob("checkpoint_*"))  # replay buffers of finished runs are dropped
     mtimes = {p: p.stat().st_mtime_ns for p in (root / "runs").glob("*/seed_*/curve.csv")}
     again = run_study(specs, root / "runs", workers=1, verbose=0)

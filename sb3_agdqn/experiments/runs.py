@@ -28,7 +28,9 @@ import json
 import math
 import os
 import pickle
+import platform
 import shutil
+import subprocess
 import time
 import traceback
 from collections.abc import Sequence
@@ -240,6 +242,32 @@ def _isnan(value: Any) -> bool:
 
 
 # ----------------------------------------------------------------------------------------------- runner
+SOFTWARE = ("sb3-agdqn", "torch", "numpy", "stable-baselines3", "gymnasium", "pybullet", "sb3-contrib", "rl_zoo3")
+
+
+def software_versions() -> dict[str, str | None]:
+    """
+    What trained a run, for ``final.json``: the installed versions of :data:`SOFTWARE` (``None``: not installed),
+    the Python version, and ``git_commit`` of this package's checkout (``None`` outside a git checkout). The same
+    seed can take another trajectory under other versions, and a result must say which ones made it.
+    """
+    from importlib import metadata
+
+    versions: dict[str, str | None] = {"python": platform.python_version()}
+    for name in SOFTWARE:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
+                                text=True, timeout=10)
+        versions["git_commit"] = (commit.stdout.strip() or None) if commit.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError):
+        versions["git_commit"] = None
+    return versions
+
+
 def materialize(hyperparams: dict[str, Any]) -> dict[str, Any]:
     """Zoo conventions to constructor arguments: ``"lin_<x>"`` -> linear schedule from x to 0, lists -> tuples."""
     out = dict(hyperparams)
@@ -485,7 +513,7 @@ def run_one(
         final = dict(run=spec.run_id, status="finished", num_timesteps=model.num_timesteps,
                      train_wall_s=train_wall_s, wall_s=wall_s, resumed_from=resumed_from,
                      final=run.rows[-1], torch_threads=th.get_num_threads(), device=str(model.device),
-                     finished_at=time.time(),
+                     finished_at=time.time(), software=software_versions(),
                      **run.resume_notes)
         write_json(run_dir / FINAL_MARKER, final)
         if not keep_buffer:
