@@ -237,14 +237,14 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
             raise ValueError("`gist_timing='current'` needs the second LSTM (`use_second_lstm=True`)")
         # "current": the state's locations are those the step cut, emitted in attend from the step's frame.
         self.gist_timing = gist_timing
-        self.use_saliency = "saliency" in remedies
-        if self.use_saliency and (self.gist is not None or not use_emission):
+        use_saliency = "saliency" in remedies
+        if use_saliency and (self.gist is not None or not use_emission):
             raise ValueError(
                 "the remedy 'saliency' replaces the Emission Network: it cannot be combined with the remedy 'gist' "
                 "or with `use_emission=False`"
             )
         self.emits_for_current_frame = use_emission and (
-            self.use_saliency or (self.gist is not None and gist_timing == "current"))
+            use_saliency or (self.gist is not None and gist_timing == "current"))
         scales = tuple(int(s) for s in retina_scales) if "retina" in remedies else (1,)
         self.spatial_transformer = SpatialTransformer(glimpse_size, scales=scales)
         # Off by default (zero cost): AGDQN(glimpse_diagnostics=True) switches it on during training.
@@ -284,7 +284,7 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         self.second_lstm_size = second_lstm_size
         memory_size = second_lstm_size if use_second_lstm else hidden_dim
         self.emission: EmissionNetwork | SaliencyEmission
-        if self.use_saliency:
+        if use_saliency:
             self.emission = SaliencyEmission(
                 n_channels, (height, width), n_glimpses, self.init_locations, condition_dim=memory_size,
                 map_size=saliency_map_size, hidden_channels=saliency_channels, prior_width=saliency_prior_width,
