@@ -16,7 +16,7 @@ only the RecurrentPPO peer, which has no YAML, uses :data:`FALLBACK_CONFIGS` (``
 - ``extensions`` (Fig. 9): AG-DQN alone, with dueling, PER, noisy nets, C51, each alone, and all together.
 - ``remedies`` (issue 16, beyond the paper): AG-DQN as in the paper and with each remedy for glimpses that do not
   look at the scene, alone (``detach``, ``gist``, ``gist_current``, ``centre``, ``retina``, ``emission_lr``,
-  ``saliency``, ``where``), saliency and where each with the centre layout, and the first five together (the gist at
+  ``saliency``, ``where``), saliency and where each with the centre layout and together, and the first five together (the gist at
   the paper's timing); every
   entry logs the location gradients per path (``glimpse_diagnostics``).
 - ``ablations`` (the paper's future work): AG-DQN with one component off in turn: attention, gating, emission
@@ -157,6 +157,8 @@ STUDIES: dict[str, list[StudyEntry]] = {
                 remedies=["saliency", "centre"]),
         _remedy("where", "AG-DQN, tokens embed their glimpse's location", remedies=["where"]),
         _remedy("where_centre", "AG-DQN, located tokens with the centre layout", remedies=["where", "centre"]),
+        _remedy("saliency_where_centre", "AG-DQN, saliency placement, located tokens, centre layout",
+                remedies=["saliency", "where", "centre"]),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
