@@ -1,4 +1,9 @@
-"""AGDQNPolicy: the recurrent state (h1, c1, h2, c2, L), its round trips, gradients, Table 2, ablations, bad input."""
+"""
+AGDQNPolicy: the recurrent state (h1, c1, h2, c2, L), its round trips, gradients, Table 2, ablations, bad input.
+
+These run the paper's network (``paper=True``): the default's saliency placement has its own tests
+(tests/test_saliency.py, tests/test_default_network.py).
+"""
 
 import numpy as np
 import pytest
@@ -23,7 +28,7 @@ def image_space(height: int = IMAGE, width: int = IMAGE, channels: int = 3) -> s
 
 def make_policy(seed: int = 0, space: spaces.Box | None = None, **overrides) -> AGDQNPolicy:
     th.manual_seed(seed)
-    kwargs = policy_kwargs_for("AGDQNPolicy")
+    kwargs = policy_kwargs_for("AGDQNPolicy", paper=True)
     glimpse_overrides = overrides.pop("glimpse_kwargs", {})
     kwargs["glimpse_kwargs"] = {**kwargs["glimpse_kwargs"], **glimpse_overrides}
     kwargs.update(overrides)
@@ -31,7 +36,8 @@ def make_policy(seed: int = 0, space: spaces.Box | None = None, **overrides) -> 
 
 
 def make_model(env=None, seed: int = 0, policy_kwargs: dict | None = None, **kwargs) -> AGDQN:
-    params = {**FAST, "seed": seed, "policy_kwargs": policy_kwargs or policy_kwargs_for("AGDQNPolicy"), **kwargs}
+    params = {**FAST, "seed": seed, "policy_kwargs": policy_kwargs or policy_kwargs_for("AGDQNPolicy", paper=True),
+              **kwargs}
     return AGDQN("AGDQNPolicy", env if env is not None else make_image_env(IMAGE), **params)
 
 

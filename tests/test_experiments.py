@@ -140,6 +140,7 @@ def test_remedies_and_ablations_studies_select_their_switches():
     from gymnasium import spaces
 
     from sb3_agdqn import AGDQNPolicy
+    from sb3_agdqn.agdqn.policies import DEFAULT_REMEDIES
 
     remedies = {s.name: s for s in build_specs("remedies", seeds=[0])}
     assert list(remedies) == ["agdqn", "detach", "gist", "gist_current", "centre", "retina", "emission_lr", "all",
@@ -147,7 +148,8 @@ def test_remedies_and_ablations_studies_select_their_switches():
                               "saliency_where_centre"]
     assert all(spec.hyperparams["glimpse_diagnostics"] is True for spec in remedies.values())
     kwargs = {name: spec.hyperparams["policy_kwargs"] for name, spec in remedies.items()}
-    assert "remedies" not in kwargs["agdqn"] and "emission_lr_multiplier" not in kwargs["agdqn"]
+    # The paper's network is named (the policy's default has remedies); the spec pins every entry's remedies.
+    assert kwargs["agdqn"]["remedies"] == [] and "emission_lr_multiplier" not in kwargs["agdqn"]
     for name in ("detach", "gist", "centre", "retina"):
         assert kwargs[name]["remedies"] == [name]
     assert kwargs["gist_current"]["remedies"] == ["gist"]
@@ -162,6 +164,9 @@ def test_remedies_and_ablations_studies_select_their_switches():
     switches = {name: spec.hyperparams["policy_kwargs"].get("glimpse_kwargs", {}) for name, spec in ablations.items()}
     assert switches == {"agdqn": {}, "no_attention": {"use_attention": False}, "no_gating": {"use_gating": False},
                         "no_emission": {"use_emission": False}, "no_lstm2": {"use_second_lstm": False}}
+    remedies_of = {name: spec.hyperparams["policy_kwargs"]["remedies"] for name, spec in ablations.items()}
+    without_saliency = [name for name in DEFAULT_REMEDIES if name != "saliency"]  # its emission is the one off
+    assert remedies_of == {**{name: list(DEFAULT_REMEDIES) for name in ablations}, "no_emission": without_saliency}
     # Every entry builds on the study's image (64 px).
     space = spaces.Box(0, 255, (3, 64, 64), np.uint8)
     for spec in [*remedies.values(), *ablations.values()]:
@@ -332,22 +337,24 @@ def test_failures_write_into_a_new_folder_beside_the_runs(tiny_study, tmp_path):
     assert (out / "failures.json").is_file() and (out / "failures.md").is_file()
 
 
-@pytest.mark.parametrize("use_emission", [False, True])
-def test_glimpse_usage_of_fixed_and_moving_glimpses(use_emission):
+@pytest.mark.parametrize("use_emission, paper", [(False, True), (True, True), (False, False)],
+                         ids=["paper_fixed", "paper_moving", "default_fixed"])
+def test_glimpse_usage_of_fixed_and_moving_glimpses(use_emission, paper):
     from sb3_agdqn import AGDQN
     from sb3_agdqn.experiments.envs import make_eval_env, make_train_env
     from sb3_agdqn.experiments.failures import glimpse_usage
 
     env_kwargs = dict(image_size=64, n_obstacles=10)
-    policy_kwargs = dict(n_glimpses=4, glimpse_size=16, glimpse_kwargs=dict(use_emission=use_emission))
+    policy_kwargs = dict(n_glimpses=4, glimpse_size=16, glimpse_kwargs=dict(use_emission=use_emission), paper=paper)
     model = AGDQN("AGDQNPolicy", make_train_env("UAVObstacleAvoidanceSmall-v0", env_kwargs, 1, 0), buffer_size=100,
                   seed=0, policy_kwargs=policy_kwargs)
     usage = glimpse_usage(model, make_eval_env("UAVObstacleAvoidanceSmall-v0", env_kwargs, 0), n_episodes=3)
     assert usage is not None
     if not use_emission:
         # Fixed on the initial 2x2 grid (centres at +-0.5): 16-px glimpses on 64 px miss the centre, stay inside.
+        # The default's centred layout (its remedies resolve to ["centre"] without emission) always sees it.
         fixed = {key: usage[key] for key in ("centre_seen", "padding", "spread_px", "moved_px")}
-        assert fixed == dict(centre_seen=0.0, padding=0.0, spread_px=0.0, moved_px=0.0)
+        assert fixed == dict(centre_seen=0.0 if paper else 1.0, padding=0.0, spread_px=0.0, moved_px=0.0)
     else:
         assert usage["moved_px"] > 0 and 0 <= usage["padding"] < 1 and 0 <= usage["centre_seen"] <= 1
     assert 0 <= usage["covers_obstacle_ahead"] <= 1 and 0 < usage["obstacle_ahead"] <= 1

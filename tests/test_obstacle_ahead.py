@@ -68,10 +68,11 @@ def test_recorder_reports_coverage_of_the_obstacle_ahead_and_logs_it() -> None:
 
 def test_a_chase_camera_gives_nan_not_an_error() -> None:
     env = DummyVecEnv([lambda: gym.make(SMALL, n_obstacles=10, camera_height=0.5, camera_back=1.0)])
-    model = AGDQN("AGDQNPolicy", env, buffer_size=100, seed=0, policy_kwargs=dict(n_glimpses=4, glimpse_size=16))
+    model = AGDQN("AGDQNPolicy", env, buffer_size=100, seed=0,
+                  policy_kwargs=dict(n_glimpses=4, glimpse_size=16, paper=True))
     usage = glimpse_usage(model, env, 1)
     assert usage is not None and np.isnan(usage["covers_obstacle_ahead"]) and np.isnan(usage["obstacle_ahead"])
-    assert usage["centre_seen"] == 0.0  # the rest is still measured
+    assert usage["centre_seen"] == 0.0  # the rest is still measured (the paper's 2x2 grid misses the centre)
 
 
 def test_glimpse_usage_callback_logs_during_learn() -> None:

@@ -50,10 +50,18 @@ def test_agdqn_without_second_lstm_names_its_state():
 
 def test_diagnostics_report_what_each_encoder_looks_at():
     obs = th.randint(0, 256, (2, 3, 36, 36), dtype=th.uint8)
-    agdqn = make("AGDQNPolicy").policy
+    agdqn = make("AGDQNPolicy", paper=True).policy
     state = agdqn.initial_state(2)
     seen = agdqn.q_net.diagnostics(obs, state)
-    th.testing.assert_close(seen.locations, state.locations)
+    th.testing.assert_close(seen.locations, state.locations)  # the paper's L_t was emitted at step t-1
+    # The default places the step's glimpses on its own frame: diagnostics report those, which the next state holds.
+    default = make("AGDQNPolicy").policy
+    state = default.initial_state(2)
+    seen = default.q_net.diagnostics(obs, state)
+    with th.no_grad():
+        _, after = default.q_net.unroll(obs[:, None], state)
+    th.testing.assert_close(seen.locations, after.locations)
+    assert not th.allclose(seen.locations, state.locations)
     assert seen.attention_weights.shape == (2, 4) and seen.glimpse_size == 8 and seen.grid_hw is None
     assert seen.gates is not None and all(((g > 0) & (g < 1)).all() for g in seen.gates)
     darqn = make("DARQNPolicy").policy

@@ -127,16 +127,19 @@ def test_recorded_glimpses_are_the_ones_predict_used(saved_models):
     records = record_episode(model, make_env(size), seed=1)
     steps, final = records[:-1], records[-1]
     assert final.action is None and final.outcome in ("success", "collision", "time limit")
-    # Replay with the public predict: the locations in the state passed into step t are the drawn ones.
+    # Replay with the public predict: the drawn glimpses are the locations in the state passed into step t (the
+    # paper's timing), or in the state step t returns when the glimpses are placed on their own frame (the default).
     env = make_env(size)
     obs, _ = env.reset(seed=1)
     state, start = None, np.ones(1, dtype=bool)
-    initial = model.policy.q_net.encoder.init_locations.numpy()
+    encoder = model.policy.q_net.encoder
+    initial = encoder.init_locations.numpy()
     for t, record in enumerate(steps):
-        used = initial if t == 0 else state[-1][0]
-        np.testing.assert_allclose(record.glimpse_locations, used, atol=1e-6)
+        before = initial if t == 0 else state[-1][0]
         np.testing.assert_array_equal(record.image, obs)
         action, state = model.predict(obs, state, start, deterministic=True)
+        used = state[-1][0] if encoder.emits_for_current_frame else before
+        np.testing.assert_allclose(record.glimpse_locations, used, atol=1e-6)
         assert record.action == int(action)
         assert record.attention_weights.shape == (4,)
         np.testing.assert_allclose(record.attention_weights.sum(), 1.0, atol=1e-5)

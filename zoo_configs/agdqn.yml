@@ -10,7 +10,9 @@
 UAVObstacleAvoidance-v0:
   policy: AGDQNPolicy
   # Table 2 setting #5 (the paper's main run): 16 glimpses of 32x32 = 32% of 227x227; Adam with AMSGrad (Table 1).
-  policy_kwargs: "dict(n_glimpses=16, glimpse_size=32, optimizer_kwargs=dict(amsgrad=True))"
+  # paper=True: the paper's exact network. Drop it for AGDQNPolicy's default (saliency placement from a centred
+  # layout, issue 16), which beat the paper's network over 3 seeds at 64 px (docs/results/remedies).
+  policy_kwargs: "dict(n_glimpses=16, glimpse_size=32, paper=True, optimizer_kwargs=dict(amsgrad=True))"
   n_timesteps: 200000            # Table 1: 10,000 episodes x at most 20 steps
   buffer_size: 32768             # Table 1
   batch_size: 32                 # Table 1 (minibatch of 32 sequences)
@@ -38,7 +40,8 @@ UAVObstacleAvoidanceSmall-v0: &uav_small
   policy: AGDQNPolicy
   # Glimpses at 64x64: 4 of 16x16 = 25% coverage (the paper's main run covers 32%). 16x16 keeps a whole obstacle
   # in view and the Extraction Network's conv/pool pairs meaningful; 16 glimpses of 9x9 (31.6%) would match the
-  # coverage but cost about 4x the attention tokens. LSTM 128 instead of 256: CPU budget.
+  # coverage but cost about 4x the attention tokens. LSTM 128 instead of 256: CPU budget. The network is
+  # AGDQNPolicy's default (remedies saliency + centre, issue 16: 0.73 against the paper network's 0.58, 3 seeds).
   policy_kwargs: "dict(n_glimpses=4, glimpse_size=16, lstm_hidden_size=128, optimizer_kwargs=dict(amsgrad=True))"
   n_timesteps: 20000             # CPU budget: AG-DQN ~15 min on a 2-core CPU (probes: success still rising at 16-20k)
   env_kwargs:                    # The CPU-sized task, the same for all four keys (docs/results/ceiling): 4 obstacles

@@ -24,7 +24,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import LinearSchedule, get_parameters_by_name
 from torch.nn import functional as F
 
-from sb3_agdqn.agdqn.policies import POLICY_ALIASES
+from sb3_agdqn.agdqn.policies import POLICY_ALIASES, AGDQNPolicy, pin_remedies
 from sb3_agdqn.common.distributional import categorical_loss, categorical_projection
 from sb3_agdqn.common.policies import RecurrentQPolicy, state_to_numpy
 from sb3_agdqn.common.sequence_buffer import PrioritizedSequenceReplayBuffer, SequenceReplayBuffer
@@ -227,6 +227,8 @@ class AGDQN(DQN):
         self.exploration_decay = exploration_decay
         self.exploration_decay_rate = exploration_decay_rate
         self.glimpse_diagnostics = glimpse_diagnostics
+        if self._builds_glimpse_policy():
+            self.policy_kwargs = pin_remedies(self.policy_kwargs)  # the zip then names the network it holds
         # Recurrent state of the collecting policy, one row per env, and the state it acted from.
         self._collection_state: RecurrentState | None = None
         self._state_before_action: tuple[np.ndarray, ...] = ()
@@ -234,9 +236,14 @@ class AGDQN(DQN):
             self._setup_model()
 
     # ------------------------------------------------------------------ set-up
+    def _builds_glimpse_policy(self) -> bool:
+        return isinstance(self.policy_class, type) and issubclass(self.policy_class, AGDQNPolicy)
+
     def _setup_model(self) -> None:
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
+        if self._builds_glimpse_policy():  # a new model was pinned in __init__: unpinned kwargs come from a zip
+            self.policy_kwargs = pin_remedies(self.policy_kwargs, saved_before_default=True)
         self.policy = self.policy_class(  # type: ignore[assignment]
             self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
         ).to(self.device)

@@ -16,11 +16,10 @@ only the RecurrentPPO peer, which has no YAML, uses :data:`FALLBACK_CONFIGS` (``
 - ``extensions`` (Fig. 9): AG-DQN alone, with dueling, PER, noisy nets, C51, each alone, and all together.
 - ``remedies`` (issue 16, beyond the paper): AG-DQN as in the paper and with each remedy for glimpses that do not
   look at the scene, alone (``detach``, ``gist``, ``gist_current``, ``centre``, ``retina``, ``emission_lr``,
-  ``saliency``, ``where``), saliency and where each with the centre layout and together, and the first five together (the gist at
-  the paper's timing); every
-  entry logs the location gradients per path (``glimpse_diagnostics``).
-- ``ablations`` (the paper's future work): AG-DQN with one component off in turn: attention, gating, emission
-  (fixed glimpses), second LSTM.
+  ``saliency``, ``where``), saliency and where each with the centre layout and together, and the first five
+  together (the gist at the paper's timing); every entry logs the location gradients per path (``glimpse_diagnostics``).
+- ``ablations`` (the paper's future work): AG-DQN (the policy's default, saliency placement with the centre layout)
+  with one component off in turn: attention, gating, emission (fixed glimpses on the centred layout), second LSTM.
 - ``recipe``: the shared levers of recurrent DQN at small budgets, each alone on DRQN (the fastest recurrent key):
   whole episodes replayed from their true initial state (instead of stored-state windows), 3-step returns, four
   times the replay ratio, Polyak target averaging, a larger batch, a 3x learning rate, and the 20-step time-out
@@ -45,7 +44,7 @@ import gymnasium as gym
 
 from sb3_agdqn.experiments.envs import import_env_packages
 from sb3_agdqn.experiments.overrides import split_key_value
-from sb3_agdqn.experiments.runs import ALGORITHM_CLASSES, RunSpec, algorithm_class
+from sb3_agdqn.experiments.runs import ALGORITHM_CLASSES, RunSpec, algorithm_class, pin_spec_remedies
 
 DEFAULT_ENV_ID = "UAVObstacleAvoidanceSmall-v0"
 PAPER_IMAGE_SIZE = 227
@@ -142,7 +141,7 @@ STUDIES: dict[str, list[StudyEntry]] = {
     ],
     "glimpses": _glimpse_entries(),
     "remedies": [
-        _remedy("agdqn", "AG-DQN (paper)"),
+        _remedy("agdqn", "AG-DQN (paper)", remedies=[]),  # named: the policy's default is no longer the paper's
         _remedy("detach", "AG-DQN, locations detached outside the sampler", remedies=["detach"]),
         _remedy("gist", "AG-DQN, gist of the frame to the emission", remedies=["gist"]),
         _remedy("gist_current", "AG-DQN, gist places the glimpses on its own frame", remedies=["gist"],
@@ -164,6 +163,8 @@ STUDIES: dict[str, list[StudyEntry]] = {
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
         _ablation("no_attention", "AG-DQN without attention", "use_attention"),
         _ablation("no_gating", "AG-DQN without gating", "use_gating"),
+        # The default's saliency is its emission: without it the glimpses stay on the centred layout (its remedies
+        # resolve to ["centre"]).
         _ablation("no_emission", "AG-DQN without emission (fixed glimpses)", "use_emission"),
         _ablation("no_lstm2", "AG-DQN without the second LSTM", "use_second_lstm"),
     ],
@@ -435,10 +436,12 @@ def build_specs(
             freq = eval_freq if eval_freq is not None else max(1, n_timesteps // 20)
             if freq < 1:
                 raise StudyError(f"--eval-freq must be >= 1, got {freq}")
+            policy = config.pop("policy")
+            pinned = pin_spec_remedies(dict(algo_class=entries[name].algo_class, policy=policy, hyperparams=config))
             specs.append(RunSpec(
                 study=study, name=name, label=_label(entries[name], config), seed=int(seed),
-                algo_class=entries[name].algo_class, policy=config.pop("policy"),
-                hyperparams=config, env_id=env_id, env_kwargs=run_env["env_kwargs"],
+                algo_class=entries[name].algo_class, policy=policy,
+                hyperparams=pinned["hyperparams"], env_id=env_id, env_kwargs=run_env["env_kwargs"],
                 n_envs=run_env["n_envs"], frame_stack=run_env["frame_stack"], n_timesteps=n_timesteps,
                 eval_freq=freq, eval_episodes=eval_episodes, eval_seed=eval_seed,
                 checkpoint_freq=checkpoint_freq or default_checkpoint_freq(n_timesteps, freq), config_source=source,

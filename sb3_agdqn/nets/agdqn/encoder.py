@@ -162,7 +162,8 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         glimpses of frame t+1) or ``"current"`` (the gist of frame t and h2_{t-1} emit the glimpses of frame t
         itself, before they are cut; needs the second LSTM)
     :param retina_scales: remedy "retina": patch side multipliers, each resampled to g x g
-    :param saliency_map_size: remedy "saliency": side of the saliency maps (at most the image side)
+    :param saliency_map_size: remedy "saliency": side of the saliency maps (at most the image side); ``None``: 16,
+        or the image's smaller side when that is less
     :param saliency_channels: remedy "saliency": channels of the saliency CNN's hidden layers
     :param saliency_prior_width: remedy "saliency": width of each glimpse's initial Gaussian prior (normalised
         units, the image spans 2)
@@ -197,7 +198,7 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         gist_to_gating: bool = False,
         gist_timing: str = "next",
         retina_scales: Sequence[int] = (1, 2),
-        saliency_map_size: int = 16,
+        saliency_map_size: int | None = None,
         saliency_channels: int = 16,
         saliency_prior_width: float = 0.5,
         saliency_gain: float = 1.0,
@@ -287,8 +288,8 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         if use_saliency:
             self.emission = SaliencyEmission(
                 n_channels, (height, width), n_glimpses, self.init_locations, condition_dim=memory_size,
-                map_size=saliency_map_size, hidden_channels=saliency_channels, prior_width=saliency_prior_width,
-                gain=saliency_gain, extent=extent,
+                map_size=min(16, height, width) if saliency_map_size is None else saliency_map_size,
+                hidden_channels=saliency_channels, prior_width=saliency_prior_width, gain=saliency_gain, extent=extent,
             )
         else:
             self.emission = EmissionNetwork(
