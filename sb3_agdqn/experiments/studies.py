@@ -16,8 +16,9 @@ only the RecurrentPPO peer, which has no YAML, uses :data:`FALLBACK_CONFIGS` (``
 - ``extensions`` (Fig. 9): AG-DQN alone, with dueling, PER, noisy nets, C51, each alone, and all together.
 - ``remedies`` (issue 16, beyond the paper): AG-DQN as in the paper and with each remedy for glimpses that do not
   look at the scene, alone (``detach``, ``gist``, ``gist_current``, ``centre``, ``retina``, ``emission_lr``,
-  ``saliency``, ``where``), saliency and where each with the centre layout and together, and the first five
-  together (the gist at the paper's timing); every entry logs the location gradients per path (``glimpse_diagnostics``).
+  ``saliency``, ``where``); saliency and where each with the centre layout and together; saliency with the retina
+  and the centre layout; the first five together (the gist at the paper's timing). Every entry logs the location
+  gradients per path (``glimpse_diagnostics``).
 - ``ablations`` (the paper's future work): AG-DQN (the policy's default, saliency placement with the centre layout)
   with one component off in turn: attention, gating, emission (fixed glimpses on the centred layout), second LSTM.
 - ``recipe``: the shared levers of recurrent DQN at small budgets, each alone on DRQN (the fastest recurrent key):
@@ -158,6 +159,8 @@ STUDIES: dict[str, list[StudyEntry]] = {
         _remedy("where_centre", "AG-DQN, located tokens with the centre layout", remedies=["where", "centre"]),
         _remedy("saliency_where_centre", "AG-DQN, saliency placement, located tokens, centre layout",
                 remedies=["saliency", "where", "centre"]),
+        _remedy("saliency_retina_centre", "AG-DQN, saliency placement, 1x + 2x retina, centre layout",
+                remedies=["saliency", "retina", "centre"]),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
