@@ -291,3 +291,22 @@ def test_missing_policy_falls_back_to_the_keys_default(tmp_path, monkeypatch, ca
     with pytest.raises(ValueError, match="MlpPolicy"):
         zoo.main(["train", "--algo", "ddqn", "--env", "CartPole-v1", "-conf", str(path), "-n", "10", "-f", "logs",
                   "--eval-freq", "-1"])  # fmt: skip
+
+
+@needs_uav
+def test_train_collects_from_two_subprocess_envs(tmp_path, monkeypatch):
+    # Issue 14's collection lever: `--vec-env subproc` with `n_envs: 2` renders the two UAV envs in worker processes.
+    monkeypatch.chdir(tmp_path)
+    zoo.main(
+        ["train", "--algo", "agdqn", "--env", "UAVObstacleAvoidanceSmall-v0", "-n", "200", "-f", "logs", *FAST,
+         "--vec-env", "subproc", "--env-kwargs", "image_size:32", "-params", "n_envs:2", "learning_starts:50",
+         "batch_size:4"]
+    )  # fmt: skip
+    run = latest_run(tmp_path / "logs", "agdqn", "UAVObstacleAvoidanceSmall-v0")
+    args = yaml.load((run / "UAVObstacleAvoidanceSmall-v0" / "args.yml").read_text(), Loader=yaml.UnsafeLoader)
+    assert args["vec_env"] == "subproc"
+    monitors = sorted(path.name for path in run.glob("*.monitor.csv"))
+    assert monitors == ["0.monitor.csv", "1.monitor.csv"]  # one per worker env, each flew episodes
+    assert all(len((run / name).read_text().splitlines()) > 2 for name in monitors)
+    model = AGDQN.load(run / "UAVObstacleAvoidanceSmall-v0.zip")
+    assert model.n_envs == 2 and model.num_timesteps >= 200 and model._n_updates > 0
