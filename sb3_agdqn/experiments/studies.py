@@ -17,8 +17,8 @@ only the RecurrentPPO peer, which has no YAML, uses :data:`FALLBACK_CONFIGS` (``
 - ``remedies`` (issue 16, beyond the paper): AG-DQN as in the paper and with each remedy for glimpses that do not
   look at the scene, alone (``detach``, ``gist``, ``gist_current``, ``centre``, ``retina``, ``emission_lr``,
   ``saliency``, ``where``); saliency and where each with the centre layout and together; saliency with the retina
-  and the centre layout; the first five together (the gist at the paper's timing). Every entry logs the location
-  gradients per path (``glimpse_diagnostics``).
+  and the centre layout; saliency with a 3x initial gain and the centre layout; the first five together (the gist
+  at the paper's timing). Every entry logs the location gradients per path (``glimpse_diagnostics``).
 - ``ablations`` (the paper's future work): AG-DQN (the policy's default, saliency placement with the centre layout)
   with one component off in turn: attention, gating, emission (fixed glimpses on the centred layout), second LSTM.
 - ``recipe``: the shared levers of recurrent DQN at small budgets, each alone on DRQN (the fastest recurrent key):
@@ -161,6 +161,9 @@ STUDIES: dict[str, list[StudyEntry]] = {
                 remedies=["saliency", "where", "centre"]),
         _remedy("saliency_retina_centre", "AG-DQN, saliency placement, 1x + 2x retina, centre layout",
                 remedies=["saliency", "retina", "centre"]),
+        # The default's soft-argmax over a flat softmax barely moves (spread 1.5-2.2 px): a 3x initial gain sharpens it.
+        _remedy("saliency_sharp_centre", "AG-DQN, saliency placement (gain 3), centre layout",
+                remedies=["saliency", "centre"], glimpse_kwargs={"saliency_gain": 3.0}),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
