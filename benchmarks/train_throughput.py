@@ -66,11 +66,13 @@ from sb3_agdqn.experiments.studies import FALLBACK_CONFIGS, ZOO_ONLY_KEYS, load_
 UAV_ID = "UAVObstacleAvoidanceSmall-v0"
 VECTOR_ID = "CartPoleNoVelocity-v1"
 IMAGE_AGENTS = ("agdqn", "darqn", "drqn", "ddqn", "sb3_dqn", "ppo_lstm")
-# Not run by default: our feed-forward loop on SB3 DQN's exact work (plain targets, no Double DQN forward).
-EXTRA_AGENTS = ("ddqn_single",)
+# Not run by default: our feed-forward loop on SB3 DQN's exact work (plain targets, no Double DQN forward), and
+# AG-DQN's paper network (the agdqn key with paper=True; the key's default network adds saliency + centre).
+EXTRA_AGENTS = ("ddqn_single", "agdqn_paper")
+OURS = ("agdqn", "agdqn_paper", "darqn", "drqn", "ddqn", "ddqn_single")
 VECTOR_AGENTS = ("drqn", "ddqn", "sb3_dqn", "ppo_lstm")
 LABELS = {"agdqn": "AG-DQN", "darqn": "DARQN", "drqn": "DRQN", "ddqn": "Double DQN (ours)",
-          "ddqn_single": "ddqn key with double_q=False (ours)",
+          "ddqn_single": "ddqn key with double_q=False (ours)", "agdqn_paper": "AG-DQN, paper network (paper=True)",
           "sb3_dqn": "SB3 DQN", "ppo_lstm": "RecurrentPPO (sb3-contrib)"}
 VECTOR_LABELS = {"drqn": "MlpDRQNPolicy (ours)", "ddqn": "MlpPolicy Double DQN (ours)", "sb3_dqn": "SB3 DQN MlpPolicy",
                  "ppo_lstm": "RecurrentPPO MlpLstmPolicy"}
@@ -103,20 +105,22 @@ def build(agent: str, env_id: str, image_size: int | None, buffer_size: int, lea
     vector = env_id == VECTOR_ID
     ddqn = zoo_entry("ddqn", env_id)
     env_kwargs = dict(ddqn.get("env_kwargs") or {})
-    if agent in ("agdqn", "darqn", "drqn", "ddqn", "ddqn_single"):
-        entry = zoo_entry("ddqn" if agent == "ddqn_single" else agent, env_id)
+    if agent in OURS:
+        entry = zoo_entry({"ddqn_single": "ddqn", "agdqn_paper": "agdqn"}.get(agent, agent), env_id)
         env_kwargs = dict(entry.get("env_kwargs") or {})
+        if agent == "agdqn_paper":
+            entry["policy_kwargs"] = {**entry["policy_kwargs"], "paper": True}
     if image_size is not None:
         base_size = int(gym.spec(env_id).kwargs.get("image_size", image_size))
         env_kwargs["image_size"] = image_size
-        if agent == "agdqn" and "glimpse_size" in entry.get("policy_kwargs", {}):
+        if agent in ("agdqn", "agdqn_paper") and "glimpse_size" in entry.get("policy_kwargs", {}):
             # As the experiments' --image-size: the same K glimpses covering the same share of the image.
             entry = copy.deepcopy(entry)
             entry["policy_kwargs"]["glimpse_size"] = scaled_glimpse_size(
                 int(entry["policy_kwargs"]["glimpse_size"]), base_size, image_size)
     env = gym.make(env_id, **env_kwargs)
     common: dict[str, Any] = dict(seed=seed, device=device, verbose=0)
-    if agent in ("agdqn", "darqn", "drqn", "ddqn", "ddqn_single"):
+    if agent in OURS:
         kwargs = _algorithm_kwargs(entry)
         kwargs.update(buffer_size=buffer_size, learning_starts=learning_starts)
         if agent == "ddqn_single":
@@ -124,9 +128,9 @@ def build(agent: str, env_id: str, image_size: int | None, buffer_size: int, lea
         ours = AGDQN(entry["policy"], env, **kwargs, **common)
         what = (f"{entry['policy']} batch {kwargs['batch_size']} x seq {ours.sequence_length} (+burn-in "
                 f"{ours.burn_in}), train_freq {kwargs['train_freq']}")
-        if agent == "agdqn":
+        if agent in ("agdqn", "agdqn_paper"):
             encoder = ours.q_net.encoder
-            what += f", {encoder.n_glimpses} glimpses of {encoder.glimpse_size} px"
+            what += f", {encoder.n_glimpses} glimpses of {encoder.glimpse_size} px, remedies {ours.policy.remedies}"
         model: BaseAlgorithm = ours
     elif agent == "sb3_dqn":
         accepted = set(DQN.__init__.__code__.co_varnames)
@@ -190,8 +194,9 @@ def print_table(title: str, rows: list[dict[str, Any]]) -> None:
         print(f"| {row['label']} | {row['median']:.1f} | {row['low']:.1f} - {row['high']:.1f} | {row['ratio']:.2f} | "
               f"{row['replay']:g} |")
     by = {row["agent"]: row["median"] for row in rows}
-    if "agdqn" in by and "drqn" in by:
-        print(f"\nAG-DQN / DRQN: {by['agdqn'] / by['drqn']:.2f}x")
+    for agent in ("agdqn", "agdqn_paper"):
+        if agent in by and "drqn" in by:
+            print(f"\n{LABELS[agent]} / DRQN: {by[agent] / by['drqn']:.2f}x")
 
 
 # --------------------------------------------------------------------------------------------- profile

@@ -144,3 +144,19 @@ def test_bad_saliency_values_raise_clear_errors(remedies: list, glimpse: dict, m
     kwargs["glimpse_kwargs"] = {**kwargs["glimpse_kwargs"], **glimpse}
     with pytest.raises(ValueError, match=message):
         AGDQNPolicy(image_space(), spaces.Discrete(3), lambda _: 1e-3, **kwargs)
+
+
+def test_a_sequence_unrolled_at_once_equals_its_steps_one_by_one() -> None:
+    # The bottom-up maps run batched over the sequence (encode_frames); the per-step path must give the same.
+    policy = make_policy(("saliency", "centre"))
+    with th.no_grad():
+        policy.q_net.encoder.emission.top_down.weight.normal_(generator=th.Generator().manual_seed(1))
+        frames = th.cat([frame_with_square(3 * t, 2 * t + 4) for t in range(5)], dim=1).repeat(2, 1, 1, 1, 1)
+        whole, whole_state = policy.q_net.unroll(frames, policy.initial_state(2))
+        state, steps = policy.initial_state(2), []
+        for t in range(5):
+            out, state = policy.q_net.unroll(frames[:, t : t + 1], state)
+            steps.append(out)
+    th.testing.assert_close(whole, th.cat(steps, dim=1), atol=1e-5, rtol=1e-5)
+    for a, b in zip(whole_state, state, strict=True):
+        th.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
