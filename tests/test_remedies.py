@@ -84,13 +84,15 @@ def test_agdqn_logs_the_location_gradients_only_when_asked() -> None:
         assert not model.q_net.encoder.track_location_grads
 
 
-def test_glimpse_diagnostics_leave_training_unchanged() -> None:
+@pytest.mark.parametrize("remedies", [(), ("saliency", "centre")], ids=["paper", "default"])
+def test_glimpse_diagnostics_leave_training_unchanged(remedies: tuple[str, ...]) -> None:
     """Logging the location gradients only observes: a seed trains to the same weights with it on or off."""
     weights = []
     for flag in (True, False):
         env = make_image_env(IMAGE)
         env.observation_space.seed(0)  # the fake env draws its frames from its space, which no model seed reaches
-        model = AGDQN("AGDQNPolicy", env, policy_kwargs=small_kwargs(), seed=0, glimpse_diagnostics=flag, **FAST)
+        model = AGDQN("AGDQNPolicy", env, policy_kwargs=small_kwargs(remedies), seed=0, glimpse_diagnostics=flag,
+                      **FAST)
         model.set_logger(configure(None, []))
         model.learn(40)
         weights.append(th.nn.utils.parameters_to_vector(model.policy.parameters()).detach())

@@ -1,0 +1,54 @@
+"""
+Copy finished runs into another study's folder, after checking that each run's spec is the one
+``compare --study STUDY`` builds now for the entry. ``glimpse_diagnostics`` may differ: a test shows that it leaves
+training bit-identical (tests/test_remedies.py). The copied ``spec.json`` is rewritten to the study's name and label.
+
+    python docs/results/copy_runs.py --study comparison --entry agdqn \
+        --source docs/results/remedies/runs/saliency_centre --out docs/results/comparison_default --seeds 0 1 2
+"""
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+from sb3_agdqn.experiments.studies import build_specs
+
+COPIED = ("curve.csv", "evaluations.npz", "final.json", "glimpses.csv", "model.zip")
+IGNORED = ("study", "name", "label")  # what a copy is allowed to change
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--study", required=True)
+    parser.add_argument("--entry", required=True, help="the study's entry the runs are copied as")
+    parser.add_argument("--source", required=True, type=Path, help="folder holding seed_<n>/ run folders")
+    parser.add_argument("--out", required=True, type=Path, help="the study's folder (runs go to <out>/runs)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--steps", type=int, default=20_000)
+    parser.add_argument("--eval-freq", type=int, default=4_000)
+    parser.add_argument("--eval-episodes", type=int, default=40)
+    args = parser.parse_args()
+    specs = build_specs(args.study, algos=[args.entry], seeds=args.seeds, steps=args.steps,
+                        eval_freq=args.eval_freq, eval_episodes=args.eval_episodes)
+    for spec in specs:
+        source = args.source / f"seed_{spec.seed}"
+        if not (source / "final.json").is_file():
+            raise SystemExit(f"{source} holds no finished run")
+        old, new = json.loads((source / "spec.json").read_text()), spec.to_json()
+        for side in (old, new):
+            side["hyperparams"].pop("glimpse_diagnostics", None)
+        different = sorted(k for k in set(old) | set(new) if k not in IGNORED and old.get(k) != new.get(k))
+        if different:
+            raise SystemExit(f"{source}: the spec differs from {args.study}/{args.entry}'s in {different}")
+        target = args.out / "runs" / spec.name / f"seed_{spec.seed}"
+        target.mkdir(parents=True, exist_ok=True)
+        for name in COPIED:
+            if (source / name).is_file():
+                shutil.copy2(source / name, target / name)
+        (target / "spec.json").write_text(json.dumps(spec.to_json(), indent=2) + "\n")
+        print(f"{spec.run_id}: copied from {source}")
+
+
+if __name__ == "__main__":
+    main()
