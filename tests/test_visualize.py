@@ -45,6 +45,10 @@ def saved_models(tmp_path_factory):
         model.save(path)
         env.close()
         models[policy] = (path, size)
+        if policy == "AGDQNPolicy":  # the paper's network cuts the glimpses its previous step emitted
+            paper = AGDQN(policy, make_env(size), buffer_size=64, policy_kwargs=dict(kwargs, paper=True), seed=0)
+            paper.save(folder / "paper.zip")
+            models["paper"] = (folder / "paper.zip", size)
     return models
 
 
@@ -121,8 +125,9 @@ def test_heatmap_marks_the_attended_cell():
 
 
 # ---------------------------------------------------------------------------------------- recording
-def test_recorded_glimpses_are_the_ones_predict_used(saved_models):
-    path, size = saved_models["AGDQNPolicy"]
+@pytest.mark.parametrize("network", ["AGDQNPolicy", "paper"])
+def test_recorded_glimpses_are_the_ones_predict_used(saved_models, network):
+    path, size = saved_models[network]
     model = AGDQN.load(path, device="cpu")
     records = record_episode(model, make_env(size), seed=1)
     steps, final = records[:-1], records[-1]
