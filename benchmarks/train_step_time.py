@@ -7,12 +7,11 @@ For an A/B of two checkouts, run it alternately from each (``PYTHONPATH=<checkou
     for i in 1 2 3; do PYTHONPATH=../old python benchmarks/train_step_time.py --key agdqn;
                        PYTHONPATH=. python benchmarks/train_step_time.py --key agdqn; done
 
-Options: ``--key`` (agdqn, darqn, drqn, ddqn), ``--policy-set KEY:VALUE`` (e.g. ``paper:True``), ``--repeats``,
-``--warmup``, ``--fill``, ``--threads``, ``--seed``.
+Options: ``--key`` (agdqn, darqn, drqn, ddqn), ``--policy-set KEY:VALUE`` (YAML values, e.g. ``paper:true``),
+``--repeats``, ``--warmup``, ``--fill``, ``--threads``, ``--seed``.
 """
 
 import argparse
-import ast
 import statistics
 import time
 
@@ -21,6 +20,7 @@ import torch as th
 
 import uav_env  # noqa: F401  (registers the env ids)
 from sb3_agdqn import AGDQN
+from sb3_agdqn.experiments.overrides import split_key_value
 from sb3_agdqn.experiments.studies import ZOO_ONLY_KEYS, load_entry
 
 ENV_ID = "UAVObstacleAvoidanceSmall-v0"
@@ -30,7 +30,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--key", default="agdqn", choices=["agdqn", "darqn", "drqn", "ddqn"])
     parser.add_argument("--policy-set", nargs="*", default=[], metavar="KEY:VALUE",
-                        help="policy_kwargs set on top of the entry's (values are Python literals)")
+                        help="policy_kwargs set on top of the entry's (YAML values, as the experiments' --policy-set)")
     parser.add_argument("--repeats", type=int, default=15, help="timed training steps (the median is printed)")
     parser.add_argument("--warmup", type=int, default=3, help="untimed training steps first")
     parser.add_argument("--fill", type=int, default=400, help="env steps collected before training")
@@ -43,10 +43,11 @@ def main() -> None:
     entry = load_entry(args.key, ENV_ID)[0]
     policy_kwargs = dict(entry.get("policy_kwargs") or {})
     for item in args.policy_set:
-        key, sep, value = item.partition(":")
-        if not sep:
-            parser.error(f"--policy-set takes KEY:VALUE, got {item!r}")
-        policy_kwargs[key] = ast.literal_eval(value)
+        try:
+            key, value = split_key_value(item, "--policy-set")
+        except ValueError as error:
+            parser.error(str(error))
+        policy_kwargs[key] = value
     kwargs = {k: v for k, v in entry.items() if k not in ZOO_ONLY_KEYS and k not in ("policy", "policy_kwargs")}
     kwargs.update(buffer_size=args.fill + 10, learning_starts=args.fill)
     env = gym.make(ENV_ID, **(entry.get("env_kwargs") or {}))
