@@ -79,6 +79,12 @@ class ExportableQPolicy(nn.Module):
 
     def __init__(self, q_net: RecurrentQNetwork, channels_last: bool = True) -> None:
         super().__init__()
+        if q_net.previous_action:
+            # The exported step cannot know the action its caller takes, which the next step reads.
+            raise ValueError(
+                "export does not support policies with `previous_action=True`: the next step reads the action "
+                "taken, which the exported graph cannot see; export a policy trained without it"
+            )
         self.q_net = q_net.eval()
         self.is_image = is_image_space(q_net.observation_space, check_channels=False, normalized_image=False)
         self.channels_last = bool(channels_last) and self.is_image

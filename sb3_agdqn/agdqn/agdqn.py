@@ -365,6 +365,8 @@ class AGDQN(DQN):
         actions = q_values.argmax(dim=1).cpu().numpy()
         if not deterministic:
             actions = self._explore(actions, self.exploration_rate if epsilon is None else epsilon)
+        if self.q_net.previous_action:
+            next_state = self.q_net.record_actions(next_state, th.as_tensor(actions, device=self.device))
         return actions, q_values, state_used, next_state
 
     def predict(
@@ -390,6 +392,7 @@ class AGDQN(DQN):
         if not deterministic:
             actions = np.asarray(actions)
             actions = self._explore(actions.reshape(-1), self.exploration_rate).reshape(actions.shape)
+            next_state = self.policy.record_actions(next_state, actions)
         return actions, next_state
 
     # --------------------------------------------------------------- training
@@ -458,8 +461,8 @@ class AGDQN(DQN):
         frames = self.q_net.preprocess(data.observations)
         if burn_in > 0:
             with th.no_grad():
-                _, online_state = self.q_net.unroll_frames(frames[:, :burn_in], start)
-                _, target_state = self.q_net_target.unroll_frames(frames[:, :burn_in], start)
+                _, online_state = self.q_net.unroll_frames(frames[:, :burn_in], start, data.actions[:, :burn_in])
+                _, target_state = self.q_net_target.unroll_frames(frames[:, :burn_in], start, data.actions[:, :burn_in])
         frames = frames[:, burn_in:]  # (B, L + 1, ...): the trained steps and the next observation
         actions = data.actions[:, burn_in:].long()
         rewards = data.rewards[:, burn_in:].float()
@@ -469,13 +472,15 @@ class AGDQN(DQN):
 
         # Gradient only through the L trained steps; the online network's output on the last observation only
         # picks the Double DQN bootstrap action, so that step runs without a graph (same values).
-        online_out, online_end = self.q_net.unroll_frames(frames[:, :steps], online_state)
+        # The actions reach only a core that reads the previous action (R2D2's input); the last step's is the
+        # state's entry for the bootstrap step.
+        online_out, online_end = self.q_net.unroll_frames(frames[:, :steps], online_state, actions)
         with th.no_grad():
             returns, bootstrap_index, bootstrap_discount = n_step_targets(
                 rewards, terminated, mask, self.gamma, self.n_steps
             )
             if self.policy.is_recurrent:
-                target_out, _ = self.q_net_target.unroll_frames(frames, target_state)
+                target_out, _ = self.q_net_target.unroll_frames(frames, target_state, actions)
                 target_index = bootstrap_index
             else:
                 # Feed-forward: a trained step bootstraps from t + m with m >= 1, so the first observation only

@@ -61,6 +61,9 @@ class RecurrentQPolicy(BasePolicy):
     :param normalize_images: divide uint8 images by 255
     :param optimizer_class: optimizer (Adam; pass ``optimizer_kwargs=dict(amsgrad=True)`` for the paper's AMSGrad)
     :param optimizer_kwargs: optimizer keyword arguments
+    :param previous_action: the recurrent core also reads the previous step's action, one-hot (R2D2's input, not
+        in the paper); it travels in the recurrent state as the entry ``previous_action``, so ``predict`` and the
+        replay buffer carry it like the rest of the state
     """
 
     q_net: RecurrentQNetwork
@@ -85,9 +88,13 @@ class RecurrentQPolicy(BasePolicy):
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
+        previous_action: bool = False,
     ) -> None:
         if not isinstance(action_space, spaces.Discrete):
             raise ValueError(f"`action_space` must be Discrete for a Q policy, got {action_space}")
+        if not isinstance(previous_action, bool):
+            raise ValueError(f"`previous_action` must be True or False, got {previous_action!r}")
+        self.previous_action = previous_action
         self._check_observation_space(observation_space)
         super().__init__(
             observation_space,
@@ -151,6 +158,7 @@ class RecurrentQPolicy(BasePolicy):
             self.lstm_hidden_size,
             self.head_kwargs,
             normalize_images=self.normalize_images,
+            previous_action=self.previous_action,
         ).to(self.device)
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -266,12 +274,30 @@ class RecurrentQPolicy(BasePolicy):
                 th.as_tensor(starts, device=self.device),
                 sample_noise=not deterministic,  # noisy nets: sampled weights when exploring, mean ones otherwise
             )
-        actions = q_values.argmax(dim=1).cpu().numpy()
+        greedy = q_values.argmax(dim=1)
+        next_state = self.q_net.record_actions(next_state, greedy)
+        actions = greedy.cpu().numpy()
         if not vectorized:
             actions = actions.squeeze(axis=0)
         if not self.is_recurrent:
             return actions, None
         return actions, state_to_numpy(next_state)
+
+    def record_actions(
+        self, state: tuple[np.ndarray, ...] | None, actions: np.ndarray
+    ) -> tuple[np.ndarray, ...] | None:
+        """
+        A state :meth:`predict` returned, with ``previous_action`` set to the actions actually taken (the
+        algorithm's exploration replaces some greedy ones); unchanged unless the policy reads the previous action.
+
+        :param state: the state :meth:`predict` returned
+        :param actions: the actions taken, one per env
+        """
+        if state is None or not self.previous_action:
+            return state
+        index = self.state_names.index("previous_action")
+        one_hot = np.eye(self.q_net.n_actions, dtype=state[index].dtype)[np.asarray(actions).reshape(-1)]
+        return (*state[:index], one_hot, *state[index + 1 :])
 
     def set_training_mode(self, mode: bool) -> None:
         self.q_net.train(mode)
@@ -293,6 +319,7 @@ class RecurrentQPolicy(BasePolicy):
                 lr_schedule=self._dummy_schedule,
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
+                previous_action=self.previous_action,
                 **self._encoder_kwargs(),
             )
         )

@@ -127,6 +127,11 @@ class Imitation:
         self.policy.to(get_device(check_device(device)))
         self.device = self.policy.device
         self.q_net = self.policy.q_net
+        if self.q_net.previous_action:
+            raise CeilingError(
+                "the ceiling's imitation learner does not feed the previous action: drop `previous_action` from "
+                "the policy overrides"
+            )
         self.optimizer = th.optim.Adam(self.q_net.parameters(), lr=spec.learning_rate)
         self.rng = np.random.default_rng(spec.seed)
         self.dataset: list[Episode] = []

@@ -24,7 +24,8 @@ only the RecurrentPPO peer, which has no YAML, uses :data:`FALLBACK_CONFIGS` (``
 - ``recipe``: the shared levers of recurrent DQN at small budgets, each alone on DRQN (the fastest recurrent key):
   whole episodes replayed from their true initial state (instead of stored-state windows), 3-step returns, four
   times the replay ratio, Polyak target averaging, a larger batch, a 3x learning rate, and the 20-step time-out
-  treated as terminal (no bootstrap: a recurrent agent can count its steps).
+  treated as terminal (no bootstrap: a recurrent agent can count its steps); and, on top of 3-step returns, the
+  previous action as an input of the core (R2D2's; ``policy_kwargs: {previous_action: true}``).
 - ``crosscheck``: the training loop against SB3's. The feed-forward ``CnnPolicy`` path of :class:`sb3_agdqn.AGDQN`
   with ``double_q=False`` and SB3's ``DQN("CnnPolicy")``, with identical hyperparameters (Double DQN's, with SB3's
   linear exploration schedule) on the same env, one frame per observation: the two must learn alike.
@@ -186,6 +187,9 @@ STUDIES: dict[str, list[StudyEntry]] = {
         _lever("lr3e4", "DRQN, learning rate 3e-4", learning_rate=3e-4),
         _lever("timeout", "DRQN, the 20-step time-out not bootstrapped",
                replay_buffer_kwargs={"handle_timeout_termination": False}),
+        # On top of the recipe (3-step returns): against `nstep3`.
+        _lever("prev_action", "DRQN, 3-step returns + the previous action into the core (R2D2)", n_steps=3,
+               policy_kwargs={"previous_action": True}),
     ],
     "crosscheck": [
         StudyEntry("ours", "AGDQN CnnPolicy, double_q=False", "ddqn", overrides=CROSSCHECK_OVERRIDES),

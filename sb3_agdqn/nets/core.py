@@ -8,10 +8,12 @@ Every Q network is ``encoder -> LSTM1 (the core) -> Q head``. The policies diffe
 nothing of SB3's policies (those are in :mod:`sb3_agdqn.common.policies`).
 """
 
+from collections import namedtuple
 from collections.abc import Sequence
 from typing import Any, NamedTuple, cast
 
 import torch as th
+import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.preprocessing import preprocess_obs
 from torch import nn
@@ -61,6 +63,21 @@ def state_field(state: RecurrentState, name: str) -> th.Tensor:
 def replace_state(state: RecurrentState, **entries: th.Tensor) -> RecurrentState:
     """A copy of a named recurrent state with some entries replaced."""
     return cast(RecurrentState, state._replace(**entries))  # type: ignore[attr-defined]
+
+
+def with_previous_action(state_type: type[tuple]) -> type[tuple]:
+    """
+    ``state_type`` with one more entry, ``previous_action``: the one-hot action taken at the previous step (zeros
+    at an episode start), for cores that read it (R2D2's previous-action input). One class per base type, made
+    once and kept in this module so that states pickle.
+    """
+    name = f"{state_type.__name__}WithPreviousAction"
+    if name not in globals():
+        fields = (*state_type._fields, "previous_action")  # type: ignore[attr-defined]
+        extended = namedtuple(name, fields)  # type: ignore[misc]  # a name made at run time
+        extended.__module__ = __name__
+        globals()[name] = extended
+    return cast(type[tuple], globals()[name])
 
 
 def check_attention_inputs(
@@ -148,6 +165,9 @@ class RecurrentQNetwork(nn.Module):
     :param lstm_hidden_size: size of the LSTM core; 0 builds a feed-forward network (no core, empty state)
     :param head_kwargs: keyword arguments of :class:`QHead` (net_arch, dueling, noisy, n_atoms, ...)
     :param normalize_images: divide uint8 images by 255
+    :param previous_action: the core also reads the previous step's action, one-hot (R2D2's input; not in the
+        paper). It is a state entry: :meth:`unroll_frames` advances it from the actions it is given, and acting
+        code writes the action it took with :meth:`record_actions`.
     """
 
     def __init__(
@@ -158,15 +178,21 @@ class RecurrentQNetwork(nn.Module):
         lstm_hidden_size: int,
         head_kwargs: dict[str, Any],
         normalize_images: bool = True,
+        previous_action: bool = False,
     ) -> None:
         super().__init__()
         if lstm_hidden_size < 0:
             raise ValueError(f"`lstm_hidden_size` must be >= 0 (0 = feed-forward), got {lstm_hidden_size}")
+        if previous_action and not lstm_hidden_size:
+            raise ValueError("`previous_action=True` needs a recurrent core (`lstm_hidden_size` > 0)")
         self.observation_space = observation_space
         self.normalize_images = normalize_images
         self.encoder = encoder
+        self.n_actions = n_actions
+        self.previous_action = previous_action
         self.lstm_hidden_size = lstm_hidden_size
-        self.lstm = nn.LSTM(encoder.features_dim, lstm_hidden_size, batch_first=True) if lstm_hidden_size else None
+        core_input = encoder.features_dim + (n_actions if previous_action else 0)
+        self.lstm = nn.LSTM(core_input, lstm_hidden_size, batch_first=True) if lstm_hidden_size else None
         head_input = lstm_hidden_size if lstm_hidden_size else encoder.features_dim
         self.q_head = QHead(head_input, n_actions, **head_kwargs)
 
@@ -175,11 +201,16 @@ class RecurrentQNetwork(nn.Module):
         return self.lstm is not None
 
     @property
+    def state_type(self) -> type[tuple]:
+        """The NamedTuple class of this network's states: the encoder's, plus ``previous_action`` if it reads it."""
+        return with_previous_action(self.encoder.state_type) if self.previous_action else self.encoder.state_type
+
+    @property
     def state_names(self) -> tuple[str, ...]:
         """Names of the recurrent state entries, in the order of :attr:`state_shapes` (``()`` feed-forward)."""
         if self.lstm is None:
             return ()
-        return cast(tuple[str, ...], self.encoder.state_type._fields)  # type: ignore[attr-defined]
+        return cast(tuple[str, ...], self.state_type._fields)  # type: ignore[attr-defined]
 
     def make_state(self, entries: Sequence[th.Tensor]) -> RecurrentState:
         """
@@ -188,9 +219,9 @@ class RecurrentQNetwork(nn.Module):
         """
         if self.lstm is None:
             return ()
-        if isinstance(entries, self.encoder.state_type):
+        if isinstance(entries, self.state_type):
             return entries
-        return cast(RecurrentState, self.encoder.state_type(*entries))
+        return cast(RecurrentState, self.state_type(*entries))
 
     @property
     def state_shapes(self) -> tuple[tuple[int, ...], ...]:
@@ -198,7 +229,8 @@ class RecurrentQNetwork(nn.Module):
         if self.lstm is None:
             return ()
         hidden = (self.lstm_hidden_size,)
-        return (hidden, hidden, *self.encoder.extra_state_shapes())
+        previous = ((self.n_actions,),) if self.previous_action else ()
+        return (hidden, hidden, *self.encoder.extra_state_shapes(), *previous)
 
     def initial_state(self, batch_size: int, device: th.device | None = None) -> RecurrentState:
         """The state at an episode start: zeros for the core plus the encoder's own initial extras."""
@@ -206,7 +238,22 @@ class RecurrentQNetwork(nn.Module):
             return ()
         device = device if device is not None else next(self.parameters()).device
         zeros = th.zeros(batch_size, self.lstm_hidden_size, device=device)
-        return self.make_state((zeros, zeros.clone(), *self.encoder.initial_extra_state(batch_size, device)))
+        previous = (th.zeros(batch_size, self.n_actions, device=device),) if self.previous_action else ()
+        return self.make_state(
+            (zeros, zeros.clone(), *self.encoder.initial_extra_state(batch_size, device), *previous)
+        )
+
+    def record_actions(self, state: RecurrentState, actions: th.Tensor) -> RecurrentState:
+        """
+        The state after acting: ``previous_action`` set to the actions taken (no-op unless the core reads it).
+
+        :param state: the state a one-step unroll returned
+        :param actions: ``(B,)`` the actions taken from it (random ones included)
+        """
+        if not self.previous_action:
+            return state
+        one_hot = F.one_hot(actions.long().view(-1), self.n_actions).to(state_field(state, "previous_action"))
+        return replace_state(state, previous_action=one_hot)
 
     def reset_state(self, state: RecurrentState, episode_start: th.Tensor) -> RecurrentState:
         """Replace the state of the rows where ``episode_start`` is set by the initial state."""
@@ -231,18 +278,46 @@ class RecurrentQNetwork(nn.Module):
         """
         return self._preprocess(observations.flatten(0, 1)).unflatten(0, observations.shape[:2])
 
-    def unroll(self, observations: th.Tensor, state: RecurrentState) -> tuple[th.Tensor, RecurrentState]:
+    def unroll(
+        self, observations: th.Tensor, state: RecurrentState, actions: th.Tensor | None = None
+    ) -> tuple[th.Tensor, RecurrentState]:
         """
         Run the network over a sequence (no resets inside it).
 
         :param observations: ``(B, T, *obs_shape)`` raw observations
         :param state: the state before the first step (empty tuple for feed-forward networks)
+        :param actions: ``(B, T)`` or ``(B, T - 1)`` the actions taken at the steps, read by a core with
+            ``previous_action`` (step ``t`` sees action ``t - 1``, step 0 the state's); ignored otherwise. Needed
+            there when ``T > 1``. With ``T`` actions the returned state holds the last one; with fewer, or none,
+            the caller records it (:meth:`record_actions`).
         :return: the head outputs ``(B, T, n_actions)`` (or ``(B, T, n_actions, n_atoms)`` log-probabilities
             for C51) and the state after the last step
         """
-        return self.unroll_frames(self.preprocess(observations), state)
+        return self.unroll_frames(self.preprocess(observations), state, actions)
 
-    def unroll_frames(self, frames: th.Tensor, state: RecurrentState) -> tuple[th.Tensor, RecurrentState]:
+    def _previous_action_inputs(
+        self, state: RecurrentState, actions: th.Tensor | None, steps: int
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """The previous-action input of each step ``(B, T, A)`` and the state's entry after the last step."""
+        first = state_field(state, "previous_action")
+        if actions is None:
+            if steps > 1:
+                raise ValueError(
+                    "a core with `previous_action=True` needs the sequence's `actions` to unroll more than one step"
+                )
+            return first.unsqueeze(1), first
+        if actions.shape[:1] != first.shape[:1] or actions.dim() != 2 or actions.shape[1] not in (steps - 1, steps):
+            raise ValueError(
+                f"`actions` must have shape ({first.shape[0]}, {steps}) or ({first.shape[0]}, {steps - 1}) for "
+                f"{steps} steps, got {tuple(actions.shape)}"
+            )
+        one_hot = F.one_hot(actions.long(), self.n_actions).to(first)
+        inputs = th.cat([first.unsqueeze(1), one_hot[:, : steps - 1]], dim=1)
+        return inputs, one_hot[:, -1] if actions.shape[1] == steps else inputs[:, -1]
+
+    def unroll_frames(
+        self, frames: th.Tensor, state: RecurrentState, actions: th.Tensor | None = None
+    ) -> tuple[th.Tensor, RecurrentState]:
         """:meth:`unroll` on frames already preprocessed by :meth:`preprocess` ``(B, T, ...)``."""
         batch, steps = frames.shape[:2]
         encoded = self.encoder.encode_frames(frames.flatten(0, 1))
@@ -252,10 +327,13 @@ class RecurrentQNetwork(nn.Module):
         encoded = encoded.unflatten(0, (batch, steps))
         state = self.make_state(state)
         h, c = state_field(state, "h"), state_field(state, "c")
-        if not self.encoder.uses_hidden and len(state) == 2 and steps > 1:
+        previous = self._previous_action_inputs(state, actions, steps) if self.previous_action else None
+        if not self.encoder.uses_hidden and not self.encoder.extra_state_shapes() and steps > 1:
             # Nothing depends on the previous step: encode every frame at once, one LSTM call. (A single step,
             # acting or the bootstrap step of training, takes the cheaper torch.lstm_cell below.)
             features = self.encoder.attend(encoded.flatten(0, 1), None).unflatten(0, (batch, steps))
+            if previous is not None:
+                features = th.cat([features, previous[0]], dim=-1)
             core_out, (h_n, c_n) = self.lstm(features, (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous()))
             new_state = replace_state(state, h=h_n[0], c=c_n[0])
         else:
@@ -270,10 +348,14 @@ class RecurrentQNetwork(nn.Module):
             new_state = state
             for t in range(steps):
                 features = self.encoder.attend(encoded[:, t], new_state)
+                if previous is not None:
+                    features = th.cat([features, previous[0][:, t]], dim=-1)
                 h, c = th.lstm_cell(features, (h, c), *weights)
                 new_state = self.encoder.advance(replace_state(new_state, h=h, c=c), encoded[:, t])
                 outputs.append(h)
             core_out = th.stack(outputs, dim=1)
+        if previous is not None:
+            new_state = replace_state(new_state, previous_action=previous[1])
         return self.q_head(core_out.flatten(0, 1)).unflatten(0, (batch, steps)), new_state
 
     def diagnostics(self, observation: th.Tensor, state: RecurrentState) -> EncoderDiagnostics:
