@@ -133,3 +133,14 @@ def test_bad_values_get_clear_errors() -> None:
         model.q_net.unroll(obs, model.q_net.initial_state(1), th.zeros(1, 1, dtype=th.long))
     with pytest.raises(ValueError, match="export does not support policies with `previous_action=True`"):
         ExportableQPolicy(model.q_net)
+
+
+@pytest.mark.parametrize("policy", RECURRENT_POLICIES)
+def test_combines_with_the_other_extensions(policy: str) -> None:
+    """With PER, 3-step returns, dueling, noisy and C51 (the Rainbow combination of tests/test_extensions.py)."""
+    model = make_model(policy, prioritized_replay=True, n_steps=3, policy_kwargs=policy_kwargs_for(
+        policy, previous_action=True, dueling=True, noisy=True, n_atoms=11))
+    before = th.cat([p.detach().flatten().clone() for p in model.q_net.parameters()])
+    model.learn(90)
+    after = th.cat([p.detach().flatten() for p in model.q_net.parameters()])
+    assert model._n_updates > 0 and not th.equal(before, after) and th.isfinite(after).all()
