@@ -78,6 +78,20 @@ def test_a_new_model_names_its_remedies_in_the_zip(tmp_path: Path) -> None:
     assert paper.policy_kwargs["remedies"] == []
 
 
+def test_load_takes_the_training_policy_kwargs_without_remedies(tmp_path: Path) -> None:
+    """The kwargs a model was built with load it, although its zip names the remedies they resolved to."""
+    model = AGDQN("AGDQNPolicy", make_image_env(), policy_kwargs=SMALL, learning_starts=10, seed=0)
+    model.save(tmp_path / "model.zip")
+    assert AGDQN.load(tmp_path / "model.zip", policy_kwargs=SMALL).policy.remedies == list(DEFAULT_REMEDIES)
+    with open(tmp_path / "model.zip", "rb") as stream:  # a file object is read again for the second try
+        assert AGDQN.load(stream, policy_kwargs=SMALL).policy.remedies == list(DEFAULT_REMEDIES)
+    # Kwargs naming another network are still refused, with SB3's message.
+    with pytest.raises(ValueError, match="policy kwargs do not equal"):
+        AGDQN.load(tmp_path / "model.zip", policy_kwargs=dict(SMALL, paper=True))
+    with pytest.raises(ValueError, match="policy kwargs do not equal"):
+        AGDQN.load(tmp_path / "model.zip", policy_kwargs=dict(SMALL, n_glimpses=2))
+
+
 def _strip_remedies_from_zip(source: Path, target: Path) -> None:
     """The zip as the code before the default wrote it: policy_kwargs without ``remedies``."""
     with zipfile.ZipFile(source) as old, zipfile.ZipFile(target, "w") as new:

@@ -576,7 +576,20 @@ class AGDQN(DQN):
             p = pathlib.Path(path)
             if not p.exists() and not p.with_name(p.name + ".zip").exists():
                 raise FileNotFoundError(f"no saved model at {str(path)!r} (nor {str(path) + '.zip'!r})")
-        return super().load(path, *args, **kwargs)
+        try:
+            return super().load(path, *args, **kwargs)
+        except ValueError as error:
+            # SB3 refuses policy_kwargs that differ from the saved ones. An AG-DQN zip saves its remedies pinned
+            # (__init__), so the kwargs it was trained with, without `remedies`, name the same network once pinned.
+            given = kwargs.get("policy_kwargs")
+            if given is None or "remedies" in given or "policy kwargs" not in str(error):
+                raise
+            if isinstance(path, io.BufferedIOBase):
+                path.seek(0)
+            try:
+                return super().load(path, *args, **{**kwargs, "policy_kwargs": pin_remedies(given)})
+            except ValueError:
+                raise error from None
 
     def _setup_learn(
         self,
