@@ -39,6 +39,8 @@ def specs(sets, algos=("agdqn", "ddqn")):
         (["gamma=high"], r"--set gamma='high': AGDQN's gamma must be a number"),
         (["agdqn.double_q=3"], r"--set agdqn.double_q=3: AGDQN's double_q must be true or false"),
         (["agdqn.learning_stars=5"], r"--set agdqn.learning_stars: AGDQN has no argument 'learning_stars'"),
+        (["learning_rate=lin_fast"], r"--set learning_rate='lin_fast': .* must be a number .*or lin_<x> for a linear"),
+        (["gamma=lin_0.99"], r"--set gamma='lin_0.99': AGDQN's gamma must be a number"),
     ],
 )
 def test_set_refuses(sets, message):
@@ -54,6 +56,16 @@ def test_set_applies_a_key_to_the_algorithms_that_have_it():
     assert out["dqn"].hyperparams["buffer_size"] == 400
     with pytest.raises(StudyError, match=r"--set burn_in: no algorithm of this run \(dqn\)"):
         specs(["burn_in=2"], algos=("dqn",))
+
+
+def test_set_takes_a_linear_learning_rate_schedule():
+    """rl_zoo3's "lin_<x>", as in a zoo config: the run builds SB3's linear schedule from x to 0."""
+    from sb3_agdqn.experiments.runs import materialize
+
+    spec = specs(["learning_rate=lin_1e-3"], algos=("agdqn",))[0]
+    assert spec.hyperparams["learning_rate"] == "lin_1e-3"
+    schedule = materialize(spec.hyperparams)["learning_rate"]
+    assert schedule(1.0) == pytest.approx(1e-3) and schedule(0.5) == pytest.approx(5e-4)
 
 
 # ------------------------------------------------------------------------------------------ checkpoints

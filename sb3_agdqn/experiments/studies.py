@@ -525,8 +525,25 @@ def _resolve(
     return config, source, run_env, n_timesteps
 
 
+# Arguments SB3 takes as a number or a schedule: a zoo config (and --set) may give them as "lin_<x>".
+SCHEDULE_KEYS = ("learning_rate", "clip_range")
+
+
+def _is_linear_schedule(value: Any) -> bool:
+    """``"lin_<x>"`` with a number x (rl_zoo3's linear schedule from x to 0)."""
+    if not (isinstance(value, str) and value.startswith("lin_")):
+        return False
+    try:
+        float(value[4:])
+    except ValueError:
+        return False
+    return True
+
+
 def _check_override_type(entry: StudyEntry, target: str, key: str, value: Any, default: Any) -> None:
     """Refuse a ``--set`` value whose type cannot be the argument's: judged by the type of its default."""
+    if key in SCHEDULE_KEYS and _is_linear_schedule(value):
+        return
     if isinstance(default, bool):
         ok, wanted = isinstance(value, bool), "true or false"
     elif isinstance(default, int):
@@ -538,6 +555,8 @@ def _check_override_type(entry: StudyEntry, target: str, key: str, value: Any, d
     if not ok:
         name = key if target == "*" else f"{target}.{key}"
         hint = " (YAML reads 1e4 as text: write 10000 or 1.0e+4)" if isinstance(value, str) else ""
+        if key in SCHEDULE_KEYS:
+            hint += ", or lin_<x> for a linear schedule from x to 0"
         raise StudyError(f"--set {name}={value!r}: {entry.algo_class}'s {key} must be {wanted}{hint}")
 
 
