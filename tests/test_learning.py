@@ -6,17 +6,21 @@ mean evaluation return >= 450 of 500 within 100k steps, while the feed-forward M
 budget and hyperparameters stays far below. About 5 minutes per run on one core.
 """
 
+from typing import Any
+
 import numpy as np
 import pytest
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_agdqn import AGDQN, zoo
 from sb3_agdqn.common.wrappers import CARTPOLE_NO_VELOCITY_ID, make_cartpole_no_velocity
 
 
 def config(algo: str) -> dict:
-    """The CartPoleNoVelocity-v1 entry of zoo_configs/<algo>.yml, as AGDQN keyword arguments."""
+    """The CartPoleNoVelocity-v1 entry of zoo_configs/<algo>.yml, as AGDQN keyword arguments (+ ``normalize``)."""
     entry = dict(zoo.load_config(zoo.default_config(algo))[CARTPOLE_NO_VELOCITY_ID])
     for key in ("n_timesteps", "callback", "policy"):
         entry.pop(key)
@@ -27,11 +31,36 @@ def config(algo: str) -> dict:
 CONFIG_OF = {"MlpDRQNPolicy": "drqn", "MlpPolicy": "ddqn"}
 
 
-def train_and_evaluate(policy: str, seed: int, steps: int = 100_000) -> float:
-    env = make_vec_env(make_cartpole_no_velocity, n_envs=1, seed=seed)
-    model = AGDQN(policy, env, seed=seed, **config(CONFIG_OF[policy]))
-    model.learn(steps)
-    eval_env = make_vec_env(make_cartpole_no_velocity, n_envs=1, seed=2_000 + seed)
+def make_envs(seed: int, normalize: bool | dict) -> tuple[VecEnv, VecEnv]:
+    """
+    The train env and the evaluation env (seed + 2000). With the zoo's ``normalize`` (True or VecNormalize
+    kwargs), observations are normalised as rl_zoo3 does: running statistics of the train env, which the
+    evaluation env reads without updating.
+    """
+    train = make_vec_env(make_cartpole_no_velocity, n_envs=1, seed=seed)
+    evaluation = make_vec_env(make_cartpole_no_velocity, n_envs=1, seed=2_000 + seed)
+    if not normalize:
+        return train, evaluation
+    kwargs = normalize if isinstance(normalize, dict) else {}
+    train = VecNormalize(train, **{"norm_reward": False, **kwargs})
+    evaluation = VecNormalize(evaluation, **{"norm_reward": False, **kwargs}, training=False)
+    evaluation.obs_rms = train.obs_rms  # the same object: always the train env's current statistics
+    return train, evaluation
+
+
+def train_and_evaluate(
+    policy: str, seed: int, steps: int = 100_000, callback: BaseCallback | None = None, **overrides: Any
+) -> float:
+    """
+    Train ``policy`` with its CartPole zoo entry (``overrides`` replace entries) and return the mean return of 20
+    greedy evaluation episodes on the evaluation env. ``callback`` sees the evaluation env as ``eval_env``.
+    """
+    kwargs = {**config(CONFIG_OF[policy]), **overrides}
+    env, eval_env = make_envs(seed, kwargs.pop("normalize", False))
+    if callback is not None:
+        callback.eval_env = eval_env  # type: ignore[attr-defined]
+    model = AGDQN(policy, env, seed=seed, **kwargs)
+    model.learn(steps, callback=callback)
     mean_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=20, deterministic=True)
     return float(mean_return)
 
