@@ -3,7 +3,9 @@ Learning checks (slow, not in CI): ``python -m pytest -m slow tests/test_learnin
 
 CartPole without velocity (observation [x, theta]) needs memory: the recurrent MlpDRQNPolicy must reach a
 mean evaluation return >= 450 of 500 within 100k steps, while the feed-forward MlpPolicy with the same
-budget and hyperparameters stays far below. About 5 minutes per run on one core.
+budget and hyperparameters stays far below. The values are the zoo entry's (VecNormalize, a linear learning-rate
+schedule, Polyak averaging: docs/results/cartpole, where a curve per seed shows why). About 10 minutes per run on
+one core.
 """
 
 from typing import Any
@@ -17,6 +19,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_agdqn import AGDQN, zoo
 from sb3_agdqn.common.wrappers import CARTPOLE_NO_VELOCITY_ID, make_cartpole_no_velocity
+from sb3_agdqn.experiments.runs import materialize
 
 
 def config(algo: str) -> dict:
@@ -25,7 +28,7 @@ def config(algo: str) -> dict:
     for key in ("n_timesteps", "callback", "policy"):
         entry.pop(key)
     entry["policy_kwargs"] = zoo.eval_policy_kwargs(entry["policy_kwargs"])
-    return entry
+    return materialize(entry)  # rl_zoo3's "lin_<x>" schedules
 
 
 CONFIG_OF = {"MlpDRQNPolicy": "drqn", "MlpPolicy": "ddqn"}

@@ -14,6 +14,7 @@ from rl_zoo3.utils import get_callback_list
 from sb3_agdqn import AGDQN, zoo
 from sb3_agdqn.common.callbacks import EpisodeMetricsCallback
 from sb3_agdqn.common.wrappers import CARTPOLE_NO_VELOCITY_ID
+from sb3_agdqn.experiments.runs import materialize
 
 CONFIG_FILES = sorted(zoo.CONFIG_DIRS[0].glob("*.yml"))
 UAV_IDS = ("UAVObstacleAvoidance-v0", "UAVObstacleAvoidanceSmall-v0", "UAVObstacleAvoidanceDynamic-v0")
@@ -44,12 +45,12 @@ def build(entry: dict, env_id: str) -> AGDQN:
     env_kwargs = hyperparams.pop("env_kwargs", {})
     hyperparams.pop("eval_env_kwargs", None)
     hyperparams.pop("n_timesteps")
+    hyperparams.pop("normalize", None)  # a wrapper of the env (VecNormalize), not an algorithm argument
     callbacks = get_callback_list(hyperparams)
     hyperparams.pop("callback", None)
     assert any(isinstance(c, EpisodeMetricsCallback) for c in callbacks)
     hyperparams["policy_kwargs"] = zoo.eval_policy_kwargs(hyperparams.get("policy_kwargs", "dict()"))
-    if isinstance(hyperparams.get("train_freq"), list):
-        hyperparams["train_freq"] = tuple(hyperparams["train_freq"])
+    hyperparams = materialize(hyperparams)  # "lin_<x>" schedules, train_freq lists
     hyperparams["buffer_size"] = 1_000
     return AGDQN(env=gym.make(env_id, **env_kwargs), **hyperparams)
 

@@ -67,24 +67,27 @@ UAVObstacleAvoidanceDynamic-v0:
   env_kwargs:
     image_size: 64
 
-# CartPole-v1 seeing only [x, theta] (sb3_agdqn.common.wrappers). Double DQN has no memory, so it sees
-# one step only: the POMDP baseline. Values: not in the paper, untuned first guess.
-# Checked by tests/test_learning.py (slow): 100k steps, MlpDRQNPolicy 447.6 / 500 / 500 (seeds 0-2, 20 eval
-# episodes), the feed-forward MlpPolicy with the same values 35 (seed 0).
+# CartPole-v1 seeing only [x, theta] (sb3_agdqn.common.wrappers). Values: not in the paper. Checked by
+# tests/test_learning.py (slow): 100k steps, MlpDRQNPolicy 500.0 / 368.8 / 500.0 (seeds 0-2, 20 eval episodes;
+# the test asks >= 450, so seed 1 fails), the feed-forward MlpPolicy with the same values far below. Session 7
+# changed normalize, buffer_size, learning_rate, target_update_interval and tau (before: 214.2 / 497.6 / 93.3);
+# docs/results/cartpole has a curve per seed of each config tried. The experiments tool refuses `normalize`.
 CartPoleNoVelocity-v1: &cartpole
   policy: MlpPolicy
   policy_kwargs: "dict(net_arch=[64, 64])"
   n_timesteps: 100000
-  buffer_size: 50000
+  normalize: true                # VecNormalize of [x, theta] (rl_zoo3 does so for its CartPoleNoVel)
+  buffer_size: 100000            # the whole run
   learning_starts: 1000
   batch_size: 32
   gamma: 0.99
-  learning_rate: 1.0e-3
+  learning_rate: lin_1.0e-3      # linear to 0 (rl_zoo3 convention)
   exploration_fraction: 0.2
   exploration_final_eps: 0.02
   train_freq: 4
   gradient_steps: 1
-  target_update_interval: 1000
+  target_update_interval: 1       # Polyak averaging at every step (tau below): fewer late collapses
+  tau: 0.005
   sequence_length: 1
   n_steps: 3
   callback:
