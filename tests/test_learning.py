@@ -34,21 +34,25 @@ def config(algo: str) -> dict:
 CONFIG_OF = {"MlpDRQNPolicy": "drqn", "MlpPolicy": "ddqn"}
 
 
-def make_envs(seed: int, normalize: bool | dict) -> tuple[VecEnv, VecEnv]:
-    """
-    The train env and the evaluation env (seed + 2000). With the zoo's ``normalize`` (True or VecNormalize
-    kwargs), observations are normalised as rl_zoo3 does: running statistics of the train env, which the
-    evaluation env reads without updating.
-    """
-    train = make_vec_env(make_cartpole_no_velocity, n_envs=1, seed=seed)
-    evaluation = make_vec_env(make_cartpole_no_velocity, n_envs=1, seed=2_000 + seed)
+def make_env(seed: int, normalize: bool | dict) -> VecEnv:
+    """The train env; with the zoo's ``normalize`` (True or VecNormalize kwargs) it normalises observations."""
+    env = make_vec_env(make_cartpole_no_velocity, n_envs=1, seed=seed)
     if not normalize:
-        return train, evaluation
-    kwargs = normalize if isinstance(normalize, dict) else {}
-    train = VecNormalize(train, **{"norm_reward": False, **kwargs})
-    evaluation = VecNormalize(evaluation, **{"norm_reward": False, **kwargs}, training=False)
-    evaluation.obs_rms = train.obs_rms  # the same object: always the train env's current statistics
-    return train, evaluation
+        return env
+    return VecNormalize(env, **{"norm_reward": False, **(normalize if isinstance(normalize, dict) else {})})
+
+
+def make_eval_env(seed: int, train_env: VecEnv) -> VecEnv:
+    """
+    The evaluation env of a run (seed + 2000). As rl_zoo3 does, it reads the train env's running observation
+    statistics, without updating them (the same object: always the current ones).
+    """
+    env = make_vec_env(make_cartpole_no_velocity, n_envs=1, seed=2_000 + seed)
+    if not isinstance(train_env, VecNormalize):
+        return env
+    evaluation = VecNormalize(env, norm_obs=train_env.norm_obs, norm_reward=False, training=False)
+    evaluation.obs_rms = train_env.obs_rms
+    return evaluation
 
 
 def train_and_evaluate(
@@ -56,12 +60,11 @@ def train_and_evaluate(
 ) -> float:
     """
     Train ``policy`` with its CartPole zoo entry (``overrides`` replace entries) and return the mean return of 20
-    greedy evaluation episodes on the evaluation env. ``callback`` sees the evaluation env as ``eval_env``.
+    greedy evaluation episodes on a fresh evaluation env.
     """
     kwargs = {**config(CONFIG_OF[policy]), **overrides}
-    env, eval_env = make_envs(seed, kwargs.pop("normalize", False))
-    if callback is not None:
-        callback.eval_env = eval_env  # type: ignore[attr-defined]
+    env = make_env(seed, kwargs.pop("normalize", False))
+    eval_env = make_eval_env(seed, env)
     model = AGDQN(policy, env, seed=seed, **kwargs)
     model.learn(steps, callback=callback)
     mean_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=20, deterministic=True)

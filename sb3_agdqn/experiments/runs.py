@@ -269,12 +269,25 @@ def software_versions() -> dict[str, str | None]:
     return versions
 
 
+def linear_schedule_start(value: Any) -> float | None:
+    """x of rl_zoo3's ``"lin_<x>"`` (a linear schedule from x to 0), ``None`` for anything else."""
+    if not (isinstance(value, str) and value.startswith("lin_")):
+        return None
+    try:
+        return float(value[4:])
+    except ValueError:
+        return None
+
+
 def materialize(hyperparams: dict[str, Any]) -> dict[str, Any]:
     """Zoo conventions to constructor arguments: ``"lin_<x>"`` -> linear schedule from x to 0, lists -> tuples."""
     out = dict(hyperparams)
     for key, value in hyperparams.items():
-        if isinstance(value, str) and value.startswith("lin_"):
-            out[key] = LinearSchedule(float(value[4:]), 0.0, 1.0)
+        start = linear_schedule_start(value)
+        if start is not None:
+            out[key] = LinearSchedule(start, 0.0, 1.0)
+        elif isinstance(value, str) and value.startswith("lin_"):
+            raise ValueError(f"`{key}`: {value!r} is not rl_zoo3's linear schedule lin_<number>")
         elif key == "train_freq" and isinstance(value, list):
             out[key] = tuple(value)
     return out

@@ -46,7 +46,13 @@ import gymnasium as gym
 
 from sb3_agdqn.experiments.envs import import_env_packages
 from sb3_agdqn.experiments.overrides import split_key_value
-from sb3_agdqn.experiments.runs import ALGORITHM_CLASSES, RunSpec, algorithm_class, pin_spec_remedies
+from sb3_agdqn.experiments.runs import (
+    ALGORITHM_CLASSES,
+    RunSpec,
+    algorithm_class,
+    linear_schedule_start,
+    pin_spec_remedies,
+)
 
 DEFAULT_ENV_ID = "UAVObstacleAvoidanceSmall-v0"
 PAPER_IMAGE_SIZE = 227
@@ -529,20 +535,9 @@ def _resolve(
 SCHEDULE_KEYS = ("learning_rate", "clip_range")
 
 
-def _is_linear_schedule(value: Any) -> bool:
-    """``"lin_<x>"`` with a number x (rl_zoo3's linear schedule from x to 0)."""
-    if not (isinstance(value, str) and value.startswith("lin_")):
-        return False
-    try:
-        float(value[4:])
-    except ValueError:
-        return False
-    return True
-
-
 def _check_override_type(entry: StudyEntry, target: str, key: str, value: Any, default: Any) -> None:
     """Refuse a ``--set`` value whose type cannot be the argument's: judged by the type of its default."""
-    if key in SCHEDULE_KEYS and _is_linear_schedule(value):
+    if key in SCHEDULE_KEYS and linear_schedule_start(value) is not None:
         return
     if isinstance(default, bool):
         ok, wanted = isinstance(value, bool), "true or false"

@@ -327,13 +327,15 @@ class RecurrentQNetwork(nn.Module):
         encoded = encoded.unflatten(0, (batch, steps))
         state = self.make_state(state)
         h, c = state_field(state, "h"), state_field(state, "c")
-        previous = self._previous_action_inputs(state, actions, steps) if self.previous_action else None
+        previous_inputs, previous_after = (
+            self._previous_action_inputs(state, actions, steps) if self.previous_action else (None, None)
+        )
         if not self.encoder.uses_hidden and not self.encoder.extra_state_shapes() and steps > 1:
             # Nothing depends on the previous step: encode every frame at once, one LSTM call. (A single step,
             # acting or the bootstrap step of training, takes the cheaper torch.lstm_cell below.)
             features = self.encoder.attend(encoded.flatten(0, 1), None).unflatten(0, (batch, steps))
-            if previous is not None:
-                features = th.cat([features, previous[0]], dim=-1)
+            if previous_inputs is not None:
+                features = th.cat([features, previous_inputs], dim=-1)
             core_out, (h_n, c_n) = self.lstm(features, (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous()))
             new_state = replace_state(state, h=h_n[0], c=c_n[0])
         else:
@@ -348,14 +350,14 @@ class RecurrentQNetwork(nn.Module):
             new_state = state
             for t in range(steps):
                 features = self.encoder.attend(encoded[:, t], new_state)
-                if previous is not None:
-                    features = th.cat([features, previous[0][:, t]], dim=-1)
+                if previous_inputs is not None:
+                    features = th.cat([features, previous_inputs[:, t]], dim=-1)
                 h, c = th.lstm_cell(features, (h, c), *weights)
                 new_state = self.encoder.advance(replace_state(new_state, h=h, c=c), encoded[:, t])
                 outputs.append(h)
             core_out = th.stack(outputs, dim=1)
-        if previous is not None:
-            new_state = replace_state(new_state, previous_action=previous[1])
+        if previous_after is not None:
+            new_state = replace_state(new_state, previous_action=previous_after)
         return self.q_head(core_out.flatten(0, 1)).unflatten(0, (batch, steps)), new_state
 
     def diagnostics(self, observation: th.Tensor, state: RecurrentState) -> EncoderDiagnostics:

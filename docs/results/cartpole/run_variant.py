@@ -25,23 +25,20 @@ ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT))
 from sb3_agdqn.experiments.overrides import split_key_value  # noqa: E402
 from sb3_agdqn.experiments.runs import materialize, software_versions  # noqa: E402
-from tests.test_learning import config, make_envs, train_and_evaluate  # noqa: E402
+from tests.test_learning import make_eval_env, train_and_evaluate  # noqa: E402
 
 
 class CurveCallback(BaseCallback):
     """Mean return of 20 greedy episodes every ``every`` steps, on a fresh evaluation env each time."""
 
-    def __init__(self, seed: int, normalize: bool | dict, every: int = 10_000) -> None:
+    def __init__(self, seed: int, every: int = 10_000) -> None:
         super().__init__()
-        self.seed, self.normalize, self.every = seed, normalize, every
+        self.seed, self.every = seed, every
         self.rows: list[tuple[int, float]] = []
 
     def _on_step(self) -> bool:
         if self.num_timesteps % self.every == 0:
-            train_env, eval_env = make_envs(self.seed, self.normalize)
-            train_env.close()
-            if self.normalize:
-                eval_env.obs_rms = self.model.get_vec_normalize_env().obs_rms.copy()  # type: ignore[union-attr]
+            eval_env = make_eval_env(self.seed, self.training_env)
             mean_return, _ = evaluate_policy(self.model, eval_env, n_eval_episodes=20, deterministic=True)
             self.rows.append((self.num_timesteps, float(mean_return)))
             print(f"step {self.num_timesteps}: {mean_return:.1f}", flush=True)
@@ -58,8 +55,7 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(1)  # as tests/conftest.py
     overrides = dict(split_key_value(item, "--set") for item in args.set)
-    normalize = overrides.get("normalize", config("drqn").get("normalize", False))
-    callback = CurveCallback(args.seed, normalize, args.eval_every)
+    callback = CurveCallback(args.seed, args.eval_every)
     final = train_and_evaluate("MlpDRQNPolicy", args.seed, args.steps, callback=callback, **materialize(overrides))
     out = Path(__file__).resolve().parent / args.name / "runs" / "drqn" / f"seed_{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
