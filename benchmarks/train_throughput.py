@@ -35,7 +35,8 @@ smoke run of a couple of minutes). Parts, each optional:
 
 Options: ``--parts``, ``--agents``, ``--sizes``, ``--steps`` / ``--steps-227`` / ``--steps-vector``,
 ``--warmup`` / ``--warmup-227``, ``--repeats``, ``--profile-steps``, ``--threads`` (torch threads, default 1),
-``--device``.
+``--device``, ``--epsilon`` (a fixed exploration rate for the DQN-family agents, so that the agents that skip
+the forward pass of random actions, SB3 DQN and our feed-forward policies, explore alike).
 """
 
 import argparse
@@ -100,8 +101,12 @@ def replay_ratio(model: BaseAlgorithm) -> float:
 
 
 def build(agent: str, env_id: str, image_size: int | None, buffer_size: int, learning_starts: int, seed: int,
-          device: str) -> tuple[BaseAlgorithm, str]:
-    """One agent with its own env; returns the model and a one-line description of its settings."""
+          device: str, epsilon: float | None = None) -> tuple[BaseAlgorithm, str]:
+    """
+    One agent with its own env; returns the model and a one-line description of its settings. ``epsilon`` fixes
+    the exploration rate of the DQN-family agents (default: each agent's own schedule).
+    """
+    explore = {} if epsilon is None else dict(exploration_initial_eps=epsilon, exploration_final_eps=epsilon)
     vector = env_id == VECTOR_ID
     ddqn = zoo_entry("ddqn", env_id)
     env_kwargs = dict(ddqn.get("env_kwargs") or {})
@@ -122,7 +127,7 @@ def build(agent: str, env_id: str, image_size: int | None, buffer_size: int, lea
     common: dict[str, Any] = dict(seed=seed, device=device, verbose=0)
     if agent in OURS:
         kwargs = _algorithm_kwargs(entry)
-        kwargs.update(buffer_size=buffer_size, learning_starts=learning_starts)
+        kwargs.update(buffer_size=buffer_size, learning_starts=learning_starts, **explore)
         if agent == "ddqn_single":
             kwargs["double_q"] = False
         ours = AGDQN(entry["policy"], env, **kwargs, **common)
@@ -138,7 +143,7 @@ def build(agent: str, env_id: str, image_size: int | None, buffer_size: int, lea
         policy_kwargs = copy.deepcopy(ddqn.get("policy_kwargs") or {})
         if not vector:
             policy_kwargs = {k: v for k, v in policy_kwargs.items() if k == "optimizer_kwargs"}
-        kwargs.update(buffer_size=buffer_size, learning_starts=learning_starts, policy_kwargs=policy_kwargs)
+        kwargs.update(buffer_size=buffer_size, learning_starts=learning_starts, policy_kwargs=policy_kwargs, **explore)
         policy = "MlpPolicy" if vector else "CnnPolicy"
         model = DQN(policy, env, **kwargs, **common)
         what = f"{policy} batch {kwargs['batch_size']}, train_freq {kwargs['train_freq']}"
@@ -156,11 +161,11 @@ def build(agent: str, env_id: str, image_size: int | None, buffer_size: int, lea
 
 # --------------------------------------------------------------------------------------------- throughput
 def throughput(agents: list[str], env_id: str, image_size: int | None, steps: int, warmup: int, repeats: int,
-               seed: int, device: str, labels: dict[str, str]) -> list[dict[str, Any]]:
+               seed: int, device: str, labels: dict[str, str], epsilon: float | None = None) -> list[dict[str, Any]]:
     buffer_size = warmup + steps * repeats + 64
     models: dict[str, BaseAlgorithm] = {}
     for agent in agents:
-        models[agent], what = build(agent, env_id, image_size, buffer_size, warmup, seed, device)
+        models[agent], what = build(agent, env_id, image_size, buffer_size, warmup, seed, device, epsilon)
         print(f"  {labels[agent]}: {what}", flush=True)
     for model in models.values():  # warm-up: fills the buffers up to learning_starts, no timing
         model.learn(warmup, reset_num_timesteps=False)
@@ -487,8 +492,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--device", default="cpu", help="torch device of every agent")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--epsilon", type=float, default=None,
+                        help="a fixed exploration rate for every DQN-family agent (default: each agent's schedule)")
     parser.add_argument("--quick", action="store_true", help="a smoke run: few steps, 2 rounds")
     args = parser.parse_args(argv)
+    if args.epsilon is not None and not 0 <= args.epsilon <= 1:
+        parser.error(f"--epsilon must be in [0, 1], got {args.epsilon}")
     if args.quick:
         args.steps, args.steps_227, args.steps_vector = 64, 16, 200
         args.warmup, args.warmup_227, args.repeats, args.profile_steps = 64, 32, 2, 2
@@ -503,12 +512,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\n{UAV_ID} at {size}x{size}: warm-up {warmup}, {args.repeats} rounds of {steps} steps",
                   flush=True)
             rows = throughput(list(args.agents), UAV_ID, size, steps, warmup, args.repeats, args.seed,
-                              args.device, LABELS)
+                              args.device, LABELS, args.epsilon)
             print_table(f"{UAV_ID}, {size}x{size} px, env steps/s with learning", rows)
     if "vector" in args.parts:
         print(f"\n{VECTOR_ID}: warm-up {args.warmup}, {args.repeats} rounds of {args.steps_vector} steps", flush=True)
         rows = throughput(list(VECTOR_AGENTS), VECTOR_ID, None, args.steps_vector, args.warmup, args.repeats,
-                          args.seed, args.device, VECTOR_LABELS)
+                          args.seed, args.device, VECTOR_LABELS, args.epsilon)
         print_table(f"{VECTOR_ID}, env steps/s with learning", rows)
     if "profile" in args.parts:
         profile_agdqn(args.profile_steps, args.warmup, args.seed, args.device)

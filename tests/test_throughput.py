@@ -207,3 +207,57 @@ def test_single_step_unroll_matches_the_batched_lstm(policy: str) -> None:
     th.testing.assert_close(th.cat(outputs, dim=1), batched, rtol=1e-6, atol=1e-6)
     for a, b in zip(state, batched_state):
         th.testing.assert_close(a, b, rtol=1e-6, atol=1e-6)
+
+
+def _always_forward_collection(model: AGDQN) -> Any:
+    """The collection step before the feed-forward skip: the network runs on every step, random or not."""
+
+    def sample_action(learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> Any:
+        obs, _ = model.policy.obs_to_tensor(model._last_obs)
+        epsilon = 1.0 if model.num_timesteps < learning_starts else model.exploration_rate
+        episode_start = th.as_tensor(model._last_episode_starts)
+        actions = model.act(obs, (), episode_start, deterministic=False, epsilon=epsilon)[0]
+        model._state_before_action = ()
+        return actions, actions
+
+    return sample_action
+
+
+@pytest.mark.parametrize("policy", ["CnnPolicy", "MlpPolicy"])
+def test_feed_forward_collection_skips_random_steps_and_collects_the_same(
+    policy: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """All-random steps run no forward pass, and a seed collects and trains exactly as when every step ran one."""
+    runs = {}
+    for name in ("skip", "always"):
+        env = SeededVectorEnv() if policy.startswith("Mlp") else SeededImageEnv()
+        model = AGDQN(policy, env, buffer_size=400, learning_starts=30, batch_size=4, train_freq=2, seed=5,
+                      exploration_fraction=0.5, exploration_final_eps=0.3, policy_kwargs=policy_kwargs_for(policy))
+        if name == "always":
+            monkeypatch.setattr(model, "_sample_action", _always_forward_collection(model))
+        calls = []
+        step = model.policy.step
+        monkeypatch.setattr(model.policy, "step", lambda *a, **k: calls.append(1) or step(*a, **k))
+        model.learn(120)
+        buffer = model.replay_buffer
+        runs[name] = (len(calls), buffer.actions[: buffer.pos].copy(), buffer.observations[: buffer.pos].copy(),
+                      [p.detach().clone() for p in model.q_net.parameters()])
+    skip_calls, always_calls = runs["skip"][0], runs["always"][0]
+    assert always_calls == 120
+    # The 30 warm-up steps are all random, and about 30-65% of the later ones (epsilon from 1 down to 0.3).
+    assert 20 <= skip_calls <= 120 - 30 - 20
+    np.testing.assert_array_equal(runs["skip"][1], runs["always"][1])
+    np.testing.assert_array_equal(runs["skip"][2], runs["always"][2])
+    for a, b in zip(runs["skip"][3], runs["always"][3]):
+        th.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_recurrent_and_noisy_collection_still_run_every_step(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The skip is for stateless, non-noisy policies only: the others advance their state (or noise) every step."""
+    for case in ("drqn", "mlp_noisy"):
+        model = make_model(case)
+        calls = []
+        step = model.policy.step
+        monkeypatch.setattr(model.policy, "step", lambda *a, calls=calls, step=step, **k: calls.append(1) or step(*a, **k))
+        model.learn(40)
+        assert len(calls) == 40, case

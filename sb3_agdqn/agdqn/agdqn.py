@@ -297,13 +297,15 @@ class AGDQN(DQN):
     def _sample_action(
         self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
-        # Unlike SB3's, this always runs the network, so the recurrent state advances on random actions too,
-        # and it keeps the state (per env, reset at episode starts) that the replay buffer stores.
-        obs, _ = self.policy.obs_to_tensor(self._last_obs)  # type: ignore[arg-type]
+        # Unlike SB3's, this always runs a recurrent network, so its state advances on random actions too, and it
+        # keeps the state (per env, reset at episode starts) that the replay buffer stores.
         if self._collection_state is None or (self._collection_state and self._collection_state[0].shape[0] != n_envs):
             self._collection_state = self.policy.initial_state(n_envs)
-        episode_start = th.as_tensor(self._last_episode_starts, device=self.device)
         epsilon = 1.0 if self.num_timesteps < learning_starts else self.exploration_rate
+        if len(self._collection_state) == 0 and not self._is_noisy:  # feed-forward
+            return self._sample_feed_forward_action(n_envs, epsilon)
+        obs, _ = self.policy.obs_to_tensor(self._last_obs)  # type: ignore[arg-type]
+        episode_start = th.as_tensor(self._last_episode_starts, device=self.device)
         actions, _, state_used, self._collection_state = self.act(
             cast(th.Tensor, obs), self._collection_state, episode_start, deterministic=False, epsilon=epsilon
         )
@@ -312,11 +314,36 @@ class AGDQN(DQN):
         )
         return actions, actions
 
+    def _sample_feed_forward_action(self, n_envs: int, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
+        """
+        A feed-forward policy has no state to advance, so, as in SB3's DQN, a step whose actions are all random
+        skips the forward pass. The random draws are those of :meth:`_explore`, in the same order, so a seed
+        collects the same transitions either way (tests/test_throughput.py).
+        """
+        self._state_before_action = ()
+        random_rows = self._random_rows(n_envs, epsilon)
+        if random_rows.all():
+            actions = np.zeros(n_envs, dtype=np.int64)
+        else:
+            obs, _ = self.policy.obs_to_tensor(self._last_obs)  # type: ignore[arg-type]
+            episode_start = th.as_tensor(self._last_episode_starts, device=self.device)
+            actions = self.act(cast(th.Tensor, obs), (), episode_start, deterministic=True)[0]
+        actions = self._fill_random(actions, random_rows)
+        return actions, actions
+
     def _explore(self, actions: np.ndarray, epsilon: float) -> np.ndarray:
         """Epsilon-greedy per env: each row is replaced by a uniform action with probability ``epsilon``."""
+        return self._fill_random(actions, self._random_rows(len(actions), epsilon))
+
+    @staticmethod
+    def _random_rows(n_envs: int, epsilon: float) -> np.ndarray:
+        """Which envs act at random this step (no draw when ``epsilon <= 0``)."""
         if epsilon <= 0:
-            return actions
-        random_rows = np.random.rand(len(actions)) < epsilon  # noqa: NPY002  (seeded by set_random_seed, as in SB3)
+            return np.zeros(n_envs, dtype=bool)
+        return np.random.rand(n_envs) < epsilon  # noqa: NPY002  (seeded by set_random_seed, as in SB3)
+
+    def _fill_random(self, actions: np.ndarray, random_rows: np.ndarray) -> np.ndarray:
+        """``actions`` with the ``random_rows`` replaced by uniform actions of the action space."""
         if random_rows.any():
             actions = actions.copy()
             actions[random_rows] = np.array([self.action_space.sample() for _ in range(int(random_rows.sum()))])

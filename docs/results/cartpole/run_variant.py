@@ -25,6 +25,7 @@ ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT))
 from sb3_agdqn.experiments.overrides import split_key_value  # noqa: E402
 from sb3_agdqn.experiments.runs import materialize, software_versions  # noqa: E402
+from sb3_agdqn.zoo import eval_policy_kwargs  # noqa: E402
 from tests.test_learning import make_eval_env, train_and_evaluate  # noqa: E402
 
 
@@ -55,6 +56,8 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(1)  # as tests/conftest.py
     overrides = dict(split_key_value(item, "--set") for item in args.set)
+    if isinstance(overrides.get("policy_kwargs"), str):  # "dict(...)", as the zoo YAML writes it
+        overrides["policy_kwargs"] = eval_policy_kwargs(overrides["policy_kwargs"])
     callback = CurveCallback(args.seed, args.eval_every)
     final = train_and_evaluate("MlpDRQNPolicy", args.seed, args.steps, callback=callback, **materialize(overrides))
     out = Path(__file__).resolve().parent / args.name / "runs" / "drqn" / f"seed_{args.seed}"
