@@ -182,7 +182,19 @@ def import_env_packages() -> None:
             )
 
 
-def _make_sampler(recurrent: bool) -> Callable[..., dict[str, Any]]:
+def trained_frames_per_step(params: dict[str, Any]) -> float:
+    """
+    Frames through the networks per collected env step of a sampled config: batch x (burn-in + trained steps +
+    the bootstrap step) / train_freq (a feed-forward key trains one-step sequences: 2 frames each).
+
+    :param params: sampled values (``batch_size_pow``, ``train_freq``, and for the recurrent keys
+        ``sequence_length`` and ``burn_in``)
+    """
+    frames = int(params.get("burn_in", 0)) + int(params.get("sequence_length", 1)) + 1
+    return 2 ** int(params["batch_size_pow"]) * frames / int(params["train_freq"])
+
+
+def _make_sampler(recurrent: bool, max_trained_frames: float | None = None) -> Callable[..., dict[str, Any]]:
     def sample(trial: Any, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
         params: dict[str, Any] = {
             "one_minus_gamma": trial.suggest_float("one_minus_gamma", 1e-4, 0.05, log=True),
@@ -196,6 +208,14 @@ def _make_sampler(recurrent: bool) -> Callable[..., dict[str, Any]]:
         if recurrent:
             params["sequence_length"] = trial.suggest_categorical("sequence_length", [4, 8, 16])
             params["burn_in"] = trial.suggest_categorical("burn_in", [0, 2, 4])
+        if max_trained_frames is not None and trained_frames_per_step(params) > max_trained_frames:
+            import optuna
+
+            # Pruned before training: it costs nothing, and the sampler learns the region is out of budget.
+            raise optuna.TrialPruned(
+                f"{trained_frames_per_step(params):g} trained frames per env step > --max-trained-frames "
+                f"{max_trained_frames:g}"
+            )
         return convert_sampled_params(params)
 
     return sample
@@ -216,8 +236,13 @@ def convert_sampled_params(params: dict[str, Any]) -> dict[str, Any]:
     return hyperparams
 
 
-def register() -> None:
-    """Register the algorithm keys, samplers and env ids with rl_zoo3 and patch its quirks (idempotent)."""
+def register(max_trained_frames: float | None = None) -> None:
+    """
+    Register the algorithm keys, samplers and env ids with rl_zoo3 and patch its quirks (idempotent).
+
+    :param max_trained_frames: the samplers prune, before training, the configs whose
+        :func:`trained_frames_per_step` exceeds it (``optimize --max-trained-frames``; ``None``: no limit)
+    """
     import rl_zoo3.exp_manager
     import rl_zoo3.hyperparams_opt
     import rl_zoo3.utils
@@ -225,7 +250,7 @@ def register() -> None:
     import_env_packages()
     for key in ALGO_KEYS:
         rl_zoo3.utils.ALGOS[key] = AGDQN
-        rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER[key] = _make_sampler(recurrent=key != "ddqn")
+        rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER[key] = _make_sampler(key != "ddqn", max_trained_frames)
         # rl_zoo3 calls it positionally; its type names the parameter `sampled_params`.
         rl_zoo3.hyperparams_opt.HYPERPARAMS_CONVERTER[key] = convert_sampled_params  # type: ignore[assignment]
     # create_callbacks() builds the --eval-freq callback from this module-level name.
@@ -585,6 +610,20 @@ def _pop_final_eval(argv: list[str]) -> tuple[list[str], int]:
     return rest, known.final_eval
 
 
+def _pop_max_trained_frames(argv: list[str]) -> tuple[list[str], float | None]:
+    """``argv`` without ``--max-trained-frames F``, and F (``None`` without the option; it must be > 0)."""
+    parser = _StrictParser(prog="python -m sb3_agdqn.zoo optimize", add_help=False)
+    parser.add_argument("--max-trained-frames", type=float, metavar="F")
+    message = "--max-trained-frames needs a number > 0 (frames through the networks per env step, e.g. 88)"
+    try:
+        known, rest = parser.parse_known_args(argv)
+    except SystemExit:
+        raise ZooConfigError(message) from None
+    if known.max_trained_frames is not None and not known.max_trained_frames > 0:
+        raise ZooConfigError(f"{message}, got {known.max_trained_frames:g}")
+    return rest, known.max_trained_frames
+
+
 def _pop_resume(argv: list[str]) -> tuple[list[str], str | None]:
     """``argv`` without ``--resume RUN`` (or ``--resume=RUN``), and RUN (``None`` without the option)."""
     parser = _StrictParser(prog="python -m sb3_agdqn.zoo train", add_help=False)
@@ -641,7 +680,16 @@ def train(argv: list[str]) -> None:
     _check_tensorboard(argv)
     rl_zoo3.train.ExperimentManager = _experiment_manager_class(final_eval_episodes, plan)  # type: ignore[misc]
     with _argv(["python -m sb3_agdqn.zoo train", *argv]):
-        rl_zoo3.train.train()
+        try:
+            rl_zoo3.train.train()
+        except ValueError as error:
+            # rl_zoo3 reads `study.best_trial` after the trials; Optuna's RDB storage raises this without one.
+            if "-optimize" in argv and "Record does not exist" in str(error):
+                raise ZooConfigError(
+                    "optimize: no trial completed, so there is no best trial to report (with --max-trained-frames "
+                    "every sampled config may have been pruned before training: raise it, or run more trials)"
+                ) from error
+            raise
 
 
 def enjoy(argv: list[str]) -> None:
@@ -752,7 +800,8 @@ USAGE = f"""usage: python -m sb3_agdqn.zoo {{{",".join(COMMANDS)}}} [rl_zoo3 opt
                   --resume logs/<algo>/<env>_<n> (continue that run from its newest --save-freq checkpoint);
                   torch threads: --num-threads, default $OMP_NUM_THREADS or 1
   enjoy           rl_zoo3.enjoy  (e.g. --algo agdqn --env UAVObstacleAvoidanceSmall-v0 -f logs/ --no-render)
-  optimize        rl_zoo3.train -optimize (Optuna; e.g. --n-trials 10 -n 20000)
+  optimize        rl_zoo3.train -optimize (Optuna; e.g. --n-trials 10 -n 20000); --max-trained-frames F
+                  prunes, before training, sampled configs that train more than F frames per env step
   record_video    rl_zoo3.record_video (e.g. --algo agdqn --env UAVObstacleAvoidanceSmall-v0 -f logs/ -n 200)
   push_to_hub     rl_zoo3.push_to_hub (e.g. --algo agdqn --env UAVObstacleAvoidanceSmall-v0 -f logs/ -orga ME)
   plot_train      rl_zoo3.plots.plot_train (e.g. -a agdqn -e UAVObstacleAvoidanceSmall -f logs/)
@@ -785,6 +834,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         elif command == "enjoy":
             enjoy(rest)
         elif command == "optimize":
+            rest, max_trained_frames = _pop_max_trained_frames(rest)
+            register(max_trained_frames)
             train([*rest, "-optimize"])
         elif command == "record_video":
             record_video(rest)

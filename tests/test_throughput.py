@@ -209,6 +209,14 @@ def test_single_step_unroll_matches_the_batched_lstm(policy: str) -> None:
         th.testing.assert_close(a, b, rtol=1e-6, atol=1e-6)
 
 
+def _count_steps(model: AGDQN, monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """A list that grows by one at each acting step (forward pass) of the model's policy."""
+    calls: list[int] = []
+    step = model.policy.step
+    monkeypatch.setattr(model.policy, "step", lambda *a, **k: calls.append(1) or step(*a, **k))
+    return calls
+
+
 def _always_forward_collection(model: AGDQN) -> Any:
     """The collection step before the feed-forward skip: the network runs on every step, random or not."""
 
@@ -235,9 +243,7 @@ def test_feed_forward_collection_skips_random_steps_and_collects_the_same(
                       exploration_fraction=0.5, exploration_final_eps=0.3, policy_kwargs=policy_kwargs_for(policy))
         if name == "always":
             monkeypatch.setattr(model, "_sample_action", _always_forward_collection(model))
-        calls = []
-        step = model.policy.step
-        monkeypatch.setattr(model.policy, "step", lambda *a, **k: calls.append(1) or step(*a, **k))
+        calls = _count_steps(model, monkeypatch)
         model.learn(120)
         buffer = model.replay_buffer
         runs[name] = (len(calls), buffer.actions[: buffer.pos].copy(), buffer.observations[: buffer.pos].copy(),
@@ -256,8 +262,6 @@ def test_recurrent_and_noisy_collection_still_run_every_step(monkeypatch: pytest
     """The skip is for stateless, non-noisy policies only: the others advance their state (or noise) every step."""
     for case in ("drqn", "mlp_noisy"):
         model = make_model(case)
-        calls = []
-        step = model.policy.step
-        monkeypatch.setattr(model.policy, "step", lambda *a, calls=calls, step=step, **k: calls.append(1) or step(*a, **k))
+        calls = _count_steps(model, monkeypatch)
         model.learn(40)
         assert len(calls) == 40, case

@@ -217,6 +217,51 @@ def test_sampled_params_build_a_model():
     assert "sequence_length" not in HYPERPARAMS_SAMPLER["ddqn"](trial, 0, 1, {})
 
 
+def test_trained_frames_per_step():
+    # The drqn Small entry: 16 sequences x (2 burn-in + 8 + 1 bootstrap) every 4 steps; ddqn: one-step sequences.
+    assert zoo.trained_frames_per_step(dict(batch_size_pow=4, train_freq=4, sequence_length=8, burn_in=2)) == 44
+    assert zoo.trained_frames_per_step(dict(batch_size_pow=5, train_freq=4)) == 16
+
+
+def test_max_trained_frames_prunes_costly_configs_before_training():
+    optuna = pytest.importorskip("optuna")
+    from rl_zoo3.hyperparams_opt import HYPERPARAMS_SAMPLER
+
+    cheap = dict(one_minus_gamma=0.01, learning_rate=3e-4, batch_size_pow=4, train_freq=4, target_update_interval=500,
+                 exploration_final_eps=0.05, exploration_decay_rate=1e-3, sequence_length=8, burn_in=2)  # 44 frames
+    costly = {**cheap, "batch_size_pow": 6, "train_freq": 2}  # 352 frames
+    try:
+        zoo.register(max_trained_frames=88)
+        assert HYPERPARAMS_SAMPLER["drqn"](optuna.trial.FixedTrial(cheap), 0, 1, {})["batch_size"] == 16
+        with pytest.raises(optuna.TrialPruned, match="352 trained frames per env step > --max-trained-frames 88"):
+            HYPERPARAMS_SAMPLER["drqn"](optuna.trial.FixedTrial(costly), 0, 1, {})
+    finally:
+        zoo.register()
+    HYPERPARAMS_SAMPLER["drqn"](optuna.trial.FixedTrial(costly), 0, 1, {})  # no limit by default
+
+
+def test_optimize_with_max_trained_frames_trains_no_pruned_trial(tmp_path, monkeypatch, capsys):
+    # A limit below every config: all trials are pruned before training, and the end says so (not Optuna's
+    # "Record does not exist" from rl_zoo3's `study.best_trial`).
+    optuna = pytest.importorskip("optuna")
+    monkeypatch.chdir(tmp_path)
+    storage = f"sqlite:///{tmp_path}/sweep.db"
+    assert "optimize: no trial completed" in error_of(
+        ["optimize", "--max-trained-frames", "1", "--algo", "drqn", "--env", CARTPOLE_NO_VELOCITY_ID, "-n", "100",
+         "-f", "logs", *FAST, "--n-trials", "3", "--n-evaluations", "1", "--eval-episodes", "1", "--no-optim-plots",
+         "--verbose", "0", "--storage", storage, "--study-name", "budget"], capsys
+    )  # fmt: skip
+    trials = optuna.load_study(study_name="budget", storage=storage).trials
+    assert len(trials) == 3 and all(t.state == optuna.trial.TrialState.PRUNED for t in trials)
+    assert not list((tmp_path / "logs").rglob("*.zip"))
+
+
+@pytest.mark.parametrize("value", ["0", "-3", "many"])
+def test_max_trained_frames_bad_value(value, capsys):
+    assert "--max-trained-frames needs a number > 0" in error_of(
+        ["optimize", "--algo", "drqn", "--env", CARTPOLE_NO_VELOCITY_ID, "--max-trained-frames", value], capsys)
+
+
 def error_of(argv, capsys) -> str:
     with pytest.raises(SystemExit) as raised:
         zoo.main(argv)
