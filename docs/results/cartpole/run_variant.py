@@ -18,8 +18,9 @@ import sys
 from pathlib import Path
 
 import torch as th
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import VecNormalize
 
 ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT))
@@ -27,6 +28,23 @@ from sb3_agdqn.experiments.overrides import split_key_value  # noqa: E402
 from sb3_agdqn.experiments.runs import materialize, software_versions  # noqa: E402
 from sb3_agdqn.zoo import eval_policy_kwargs  # noqa: E402
 from tests.test_learning import make_eval_env, train_and_evaluate  # noqa: E402
+
+
+class FreezeNormalization(BaseCallback):
+    """From step ``at`` on, the train env's VecNormalize stops updating its observation statistics."""
+
+    def __init__(self, at: int) -> None:
+        super().__init__()
+        self.at = at
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps == self.at:
+            env = self.training_env
+            if not isinstance(env, VecNormalize):
+                raise ValueError("--freeze-normalize-at needs normalize:true")
+            env.training = False
+            print(f"step {self.num_timesteps}: VecNormalize statistics frozen", flush=True)
+        return True
 
 
 class CurveCallback(BaseCallback):
@@ -52,6 +70,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, required=True)
     parser.add_argument("--steps", type=int, default=100_000, help="the test's budget (default 100k)")
     parser.add_argument("--eval-every", type=int, default=10_000)
+    parser.add_argument("--freeze-normalize-at", type=int, default=None, metavar="STEP",
+                        help="stop updating the VecNormalize statistics at this step")
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY:VALUE", help="zoo values (YAML) to replace")
     args = parser.parse_args()
     th.set_num_threads(1)  # as tests/conftest.py
@@ -59,7 +79,11 @@ def main() -> None:
     if isinstance(overrides.get("policy_kwargs"), str):  # "dict(...)", as the zoo YAML writes it
         overrides["policy_kwargs"] = eval_policy_kwargs(overrides["policy_kwargs"])
     callback = CurveCallback(args.seed, args.eval_every)
-    final = train_and_evaluate("MlpDRQNPolicy", args.seed, args.steps, callback=callback, **materialize(overrides))
+    callbacks: list[BaseCallback] = [callback]
+    if args.freeze_normalize_at is not None:
+        callbacks.append(FreezeNormalization(args.freeze_normalize_at))
+    final = train_and_evaluate("MlpDRQNPolicy", args.seed, args.steps, callback=CallbackList(callbacks),
+                               **materialize(overrides))
     out = Path(__file__).resolve().parent / args.name / "runs" / "drqn" / f"seed_{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "curve.csv", "w", newline="") as f:
@@ -68,7 +92,8 @@ def main() -> None:
         writer.writerows(callback.rows)
     # The test's value; the curve's 100k point evaluates the same model on the same fresh env, so it is equal.
     (out / "final.json").write_text(json.dumps(
-        dict(seed=args.seed, overrides=overrides, final_return=final, passes=final >= 450,
+        dict(seed=args.seed, overrides=overrides, freeze_normalize_at=args.freeze_normalize_at, final_return=final,
+             passes=final >= 450,
              software=software_versions()), indent=2))
     print(f"final (the test's value): {final:.1f}")
 
