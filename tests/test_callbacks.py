@@ -6,15 +6,17 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
-from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_agdqn import AGDQN
 from sb3_agdqn.common.callbacks import (
     AlwaysForwardPolicy,
     EpisodeEvalCallback,
     EpisodeMetricsCallback,
+    FreezeNormalizationCallback,
     episode_outcome,
     evaluate_episodes,
     summarize,
@@ -240,3 +242,52 @@ def test_evaluate_episodes_outcomes_on_the_uav_env():
     assert set(outcomes) <= {"success", "forward_into_obstacle"}
     np.testing.assert_array_equal(outcomes == "success", result["success"] == 1.0)
     np.testing.assert_array_equal(outcomes == "forward_into_obstacle", result["collision"] == 1.0)
+
+
+# ------------------------------------------------------------------------------ FreezeNormalizationCallback
+def _normalized_model() -> tuple[AGDQN, VecNormalize]:
+    env = VecNormalize(make_vec_env("CartPole-v1", n_envs=1, seed=0), norm_reward=False)
+    return AGDQN("MlpPolicy", env, buffer_size=500, learning_starts=50, seed=0), env
+
+
+def test_freeze_normalization_stops_the_statistics_at_its_step():
+    model, env = _normalized_model()
+    counts: dict[int, float] = {}
+
+    class Probe(BaseCallback):
+        def _on_step(self) -> bool:
+            counts[self.num_timesteps] = float(env.obs_rms.count)
+            return True
+
+    model.learn(200, callback=[FreezeNormalizationCallback(freeze_at=120), Probe()])
+    assert counts[100] > counts[50]  # updating before
+    assert counts[200] == counts[120] and not env.training  # frozen from step 120 on
+    assert counts[119] < counts[120]
+
+
+def test_freeze_normalization_refreezes_a_resumed_run_at_once():
+    model, env = _normalized_model()
+    model.learn(60)
+    assert env.training
+    model.learn(10, reset_num_timesteps=False, callback=FreezeNormalizationCallback(freeze_at=30))
+    assert not env.training
+
+
+def test_freeze_normalization_from_a_zoo_callback_spec():
+    from rl_zoo3.utils import get_callback_list
+
+    (callback,) = get_callback_list(
+        {"callback": [{"sb3_agdqn.common.callbacks.FreezeNormalizationCallback": {"freeze_at": 50000}}]})
+    assert isinstance(callback, FreezeNormalizationCallback) and callback.freeze_at == 50000
+
+
+@pytest.mark.parametrize("freeze_at", [-1, 1.5, True, "50k"])
+def test_freeze_normalization_bad_step(freeze_at):
+    with pytest.raises(ValueError, match="`freeze_at` must be an integer >= 0"):
+        FreezeNormalizationCallback(freeze_at=freeze_at)
+
+
+def test_freeze_normalization_needs_vecnormalize():
+    model = AGDQN("MlpPolicy", make_vec_env("CartPole-v1", n_envs=1, seed=0), buffer_size=100, learning_starts=10)
+    with pytest.raises(ValueError, match="needs a VecNormalize training env"):
+        model.learn(5, callback=FreezeNormalizationCallback(freeze_at=2))

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
@@ -29,6 +29,14 @@ def config(algo: str) -> dict:
         entry.pop(key)
     entry["policy_kwargs"] = zoo.eval_policy_kwargs(entry["policy_kwargs"])
     return materialize(entry)  # rl_zoo3's "lin_<x>" schedules
+
+
+def zoo_callbacks(algo: str) -> list[BaseCallback]:
+    """The callbacks the CartPoleNoVelocity-v1 entry names (rl_zoo3's ``callback:`` list), as rl_zoo3 builds them."""
+    from rl_zoo3.utils import get_callback_list
+
+    entry = zoo.load_config(zoo.default_config(algo))[CARTPOLE_NO_VELOCITY_ID]
+    return get_callback_list({"callback": entry.get("callback") or []})
 
 
 CONFIG_OF = {"MlpDRQNPolicy": "drqn", "MlpPolicy": "ddqn"}
@@ -59,14 +67,14 @@ def train_and_evaluate(
     policy: str, seed: int, steps: int = 100_000, callback: BaseCallback | None = None, **overrides: Any
 ) -> float:
     """
-    Train ``policy`` with its CartPole zoo entry (``overrides`` replace entries) and return the mean return of 20
-    greedy evaluation episodes on a fresh evaluation env.
+    Train ``policy`` with its CartPole zoo entry and the entry's callbacks (``overrides`` replace entries) and return
+    the mean return of 20 greedy evaluation episodes on a fresh evaluation env.
     """
     kwargs = {**config(CONFIG_OF[policy]), **overrides}
     env = make_env(seed, kwargs.pop("normalize", False))
     eval_env = make_eval_env(seed, env)
     model = AGDQN(policy, env, seed=seed, **kwargs)
-    model.learn(steps, callback=callback)
+    model.learn(steps, callback=CallbackList([*zoo_callbacks(CONFIG_OF[policy]), *([callback] if callback else [])]))
     mean_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=20, deterministic=True)
     return float(mean_return)
 

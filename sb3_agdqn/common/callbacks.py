@@ -12,6 +12,7 @@ The paper's episode metrics, during training and in evaluation.
   ``info`` has ``is_success``) that also logs ``eval/discounted_return``, ``eval/flight_distance``,
   ``eval/collision_rate`` and ``eval/success_rate``. ``python -m sb3_agdqn.zoo train`` uses it for ``--eval-freq``.
 
+- :class:`FreezeNormalizationCallback`: stops the training env's ``VecNormalize`` statistics at a given step.
 - :class:`~sb3_agdqn.common.glimpse_usage.GlimpseUsageCallback` (issue 16): where AG-DQN's glimpses look on
   greedy episodes, logged as ``glimpse/*`` (spread, covers the obstacle ahead, centre seen, padding, movement).
 - :class:`~sb3_agdqn.common.checkpoints.AtomicCheckpointCallback` (issue 13): SB3's ``CheckpointCallback`` whose
@@ -53,6 +54,7 @@ __all__ = [
     "EpisodeEvalCallback",
     "EpisodeMetricsCallback",
     "EpisodeRecord",
+    "FreezeNormalizationCallback",
     "GlimpseUsageCallback",
     "episode_means",
     "episode_outcome",
@@ -199,3 +201,44 @@ class EpisodeEvalCallback(EvalCallback):
         if evaluating and self._eval_records:
             self.evaluation_metrics.append((self.num_timesteps, summarize(self._eval_records)))
         return continue_training
+
+
+class FreezeNormalizationCallback(BaseCallback):
+    """
+    From ``freeze_at`` env steps on, the training env's ``VecNormalize`` stops updating its running statistics
+    (``training = False``); observations and rewards are still normalised, with the statistics reached there.
+
+    A DQN-style policy reads the normalised observations, so statistics that keep moving while the learning rate
+    decays shift the inputs of a nearly fixed network. On CartPole without velocity, runs at 500 from 30k steps
+    on dropped at 100k with moving statistics and not with frozen ones (docs/results/cartpole).
+
+    Checked at every step, so a run resumed past ``freeze_at`` freezes again at its first step.
+
+    :param freeze_at: env steps (``model.num_timesteps``) at which the statistics freeze; an integer >= 0
+    :param verbose: 1 prints a line when they freeze
+    """
+
+    def __init__(self, freeze_at: int, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        if isinstance(freeze_at, bool) or not isinstance(freeze_at, (int, np.integer)) or freeze_at < 0:
+            raise ValueError(f"`freeze_at` must be an integer >= 0 (env steps), got {freeze_at!r}")
+        self.freeze_at = int(freeze_at)
+        self._normalize: VecNormalize | None = None
+
+    def _init_callback(self) -> None:
+        env: Any = self.training_env
+        while not isinstance(env, VecNormalize):
+            if not hasattr(env, "venv"):
+                raise ValueError(
+                    "FreezeNormalizationCallback needs a VecNormalize training env (zoo: `normalize: true`)"
+                )
+            env = env.venv
+        self._normalize = env
+
+    def _on_step(self) -> bool:
+        assert self._normalize is not None
+        if self.num_timesteps >= self.freeze_at and self._normalize.training:
+            self._normalize.training = False
+            if self.verbose:
+                print(f"FreezeNormalizationCallback: VecNormalize statistics frozen at step {self.num_timesteps}")
+        return True
