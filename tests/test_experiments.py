@@ -447,6 +447,8 @@ def test_crosscheck_and_recipe_studies():
         "nstep3": ["n_steps"], "rr4": ["train_freq"], "polyak": ["target_update_interval", "tau"],
         "batch32": ["batch_size"], "lr3e4": ["learning_rate"], "timeout": ["replay_buffer_kwargs"],
         "prev_action": ["n_steps", "policy_kwargs"],
+        "sweep_best": ["batch_size", "burn_in", "exploration_decay_rate", "exploration_final_eps", "gamma",
+                       "learning_rate", "n_steps", "sequence_length", "target_update_interval"],
     }
     # The previous-action lever sits on top of the recipe: it differs from `nstep3` in its policy switch only.
     assert recipe["prev_action"] == {

@@ -109,6 +109,14 @@ def _ablation(name: str, label: str, switch: str) -> "StudyEntry":
     return StudyEntry(name, label, "agdqn", overrides={"policy_kwargs": {"glimpse_kwargs": {switch: False}}})
 
 
+# Trial 1 of `python -m sb3_agdqn.zoo optimize --algo drqn ... --study-name drqn-small-12k` (docs/results/sweep),
+# its sampled values to 3 significant digits.
+SWEEP_BEST: dict[str, Any] = dict(
+    learning_rate=2.69e-4, gamma=0.997, batch_size=32, train_freq=4, target_update_interval=3273,
+    exploration_final_eps=0.0964, exploration_decay_rate=5.85e-4, sequence_length=4, burn_in=0,
+)
+
+
 def _lever(name: str, label: str, **overrides: Any) -> "StudyEntry":
     return StudyEntry(name, label, "drqn", overrides={"n_steps": 1, **overrides})
 
@@ -196,6 +204,8 @@ STUDIES: dict[str, list[StudyEntry]] = {
         # On top of the recipe (3-step returns): against `nstep3`.
         _lever("prev_action", "DRQN, 3-step returns + the previous action into the core (R2D2)", n_steps=3,
                policy_kwargs={"previous_action": True}),
+        # The Optuna sweep's best trial (docs/results/sweep: one unseeded 12k-step run each), on top of the recipe.
+        _lever("sweep_best", "DRQN, 3-step returns + the sweep's best trial", n_steps=3, **SWEEP_BEST),
     ],
     "crosscheck": [
         StudyEntry("ours", "AGDQN CnnPolicy, double_q=False", "ddqn", overrides=CROSSCHECK_OVERRIDES),
