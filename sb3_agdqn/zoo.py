@@ -208,13 +208,13 @@ def _make_sampler(recurrent: bool, max_trained_frames: float | None = None) -> C
         if recurrent:
             params["sequence_length"] = trial.suggest_categorical("sequence_length", [4, 8, 16])
             params["burn_in"] = trial.suggest_categorical("burn_in", [0, 2, 4])
-        if max_trained_frames is not None and trained_frames_per_step(params) > max_trained_frames:
+        frames = trained_frames_per_step(params)
+        if max_trained_frames is not None and frames > max_trained_frames:
             import optuna
 
             # Pruned before training: it costs nothing, and the sampler learns the region is out of budget.
             raise optuna.TrialPruned(
-                f"{trained_frames_per_step(params):g} trained frames per env step > --max-trained-frames "
-                f"{max_trained_frames:g}"
+                f"{frames:g} trained frames per env step > --max-trained-frames {max_trained_frames:g}"
             )
         return convert_sampled_params(params)
 
@@ -828,14 +828,15 @@ def main(argv: Sequence[str] | None = None) -> None:
         print(USAGE, file=sys.stderr)
         raise SystemExit(f"error: unknown command {command!r}; choose one of {', '.join(COMMANDS)}")
     try:
-        register()
+        max_trained_frames = None
+        if command == "optimize":
+            rest, max_trained_frames = _pop_max_trained_frames(rest)
+        register(max_trained_frames)
         if command == "train":
             train(rest)
         elif command == "enjoy":
             enjoy(rest)
         elif command == "optimize":
-            rest, max_trained_frames = _pop_max_trained_frames(rest)
-            register(max_trained_frames)
             train([*rest, "-optimize"])
         elif command == "record_video":
             record_video(rest)

@@ -30,7 +30,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
-from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
 
 # The episode loop and its records live in evaluation, the outcome names and the always-forward policy in the
 # UAV adapter; they are re-exported from their old home here.
@@ -209,8 +209,9 @@ class FreezeNormalizationCallback(BaseCallback):
     (``training = False``); observations and rewards are still normalised, with the statistics reached there.
 
     A DQN-style policy reads the normalised observations, so statistics that keep moving while the learning rate
-    decays shift the inputs of a nearly fixed network. On CartPole without velocity, runs at 500 from 30k steps
-    on dropped at 100k with moving statistics and not with frozen ones (docs/results/cartpole).
+    decays shift the inputs of a nearly fixed network. On CartPole without velocity this was tested and did not
+    help: frozen at 50k, one seed's late drop went away and another seed dropped instead (docs/results/cartpole),
+    so no zoo entry uses it.
 
     Checked at every step, so a run resumed past ``freeze_at`` freezes again at its first step.
 
@@ -226,14 +227,9 @@ class FreezeNormalizationCallback(BaseCallback):
         self._normalize: VecNormalize | None = None
 
     def _init_callback(self) -> None:
-        env: Any = self.training_env
-        while not isinstance(env, VecNormalize):
-            if not hasattr(env, "venv"):
-                raise ValueError(
-                    "FreezeNormalizationCallback needs a VecNormalize training env (zoo: `normalize: true`)"
-                )
-            env = env.venv
-        self._normalize = env
+        self._normalize = unwrap_vec_normalize(self.training_env)
+        if self._normalize is None:
+            raise ValueError("FreezeNormalizationCallback needs a VecNormalize training env (zoo: `normalize: true`)")
 
     def _on_step(self) -> bool:
         assert self._normalize is not None

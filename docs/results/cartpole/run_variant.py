@@ -20,31 +20,14 @@ from pathlib import Path
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.vec_env import VecNormalize
 
 ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT))
+from sb3_agdqn.common.callbacks import FreezeNormalizationCallback  # noqa: E402
 from sb3_agdqn.experiments.overrides import split_key_value  # noqa: E402
 from sb3_agdqn.experiments.runs import materialize, software_versions  # noqa: E402
 from sb3_agdqn.zoo import eval_policy_kwargs  # noqa: E402
 from tests.test_learning import make_eval_env, train_and_evaluate  # noqa: E402
-
-
-class FreezeNormalization(BaseCallback):
-    """From step ``at`` on, the train env's VecNormalize stops updating its observation statistics."""
-
-    def __init__(self, at: int) -> None:
-        super().__init__()
-        self.at = at
-
-    def _on_step(self) -> bool:
-        if self.num_timesteps == self.at:
-            env = self.training_env
-            if not isinstance(env, VecNormalize):
-                raise ValueError("--freeze-normalize-at needs normalize:true")
-            env.training = False
-            print(f"step {self.num_timesteps}: VecNormalize statistics frozen", flush=True)
-        return True
 
 
 class CurveCallback(BaseCallback):
@@ -81,7 +64,7 @@ def main() -> None:
     callback = CurveCallback(args.seed, args.eval_every)
     callbacks: list[BaseCallback] = [callback]
     if args.freeze_normalize_at is not None:
-        callbacks.append(FreezeNormalization(args.freeze_normalize_at))
+        callbacks.append(FreezeNormalizationCallback(args.freeze_normalize_at, verbose=1))
     final = train_and_evaluate("MlpDRQNPolicy", args.seed, args.steps, callback=CallbackList(callbacks),
                                **materialize(overrides))
     out = Path(__file__).resolve().parent / args.name / "runs" / "drqn" / f"seed_{args.seed}"
