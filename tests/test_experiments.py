@@ -145,7 +145,8 @@ def test_remedies_and_ablations_studies_select_their_switches():
     remedies = {s.name: s for s in build_specs("remedies", seeds=[0])}
     assert list(remedies) == ["agdqn", "detach", "gist", "gist_current", "centre", "retina", "emission_lr", "all",
                               "saliency", "saliency_centre", "where", "where_centre",
-                              "saliency_where_centre", "saliency_retina_centre", "saliency_sharp_centre"]
+                              "saliency_where_centre", "saliency_retina_centre", "saliency_sharp_centre",
+                              "saliency_centre_g8"]
     assert all(spec.hyperparams["glimpse_diagnostics"] is True for spec in remedies.values())
     kwargs = {name: spec.hyperparams["policy_kwargs"] for name, spec in remedies.items()}
     # The paper's network is named (the policy's default has remedies); the spec pins every entry's remedies.
@@ -161,6 +162,8 @@ def test_remedies_and_ablations_studies_select_their_switches():
     assert kwargs["saliency_where_centre"]["remedies"] == ["saliency", "where", "centre"]
     assert kwargs["saliency_retina_centre"]["remedies"] == ["saliency", "retina", "centre"]
     assert kwargs["saliency_sharp_centre"]["glimpse_kwargs"]["saliency_gain"] == 3.0
+    assert kwargs["saliency_centre_g8"]["n_glimpses"] == 8
+    assert kwargs["saliency_centre_g8"]["glimpse_size"] == kwargs["saliency_centre"]["glimpse_size"] == 16
     assert kwargs["all"]["n_glimpses"] == kwargs["agdqn"]["n_glimpses"]  # merged into the config's kwargs
     ablations = {s.name: s for s in build_specs("ablations", seeds=[0])}
     switches = {name: spec.hyperparams["policy_kwargs"].get("glimpse_kwargs", {}) for name, spec in ablations.items()}

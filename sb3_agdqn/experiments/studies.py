@@ -179,6 +179,10 @@ STUDIES: dict[str, list[StudyEntry]] = {
         # The default's soft-argmax over a flat softmax barely moves (spread 1.5-2.2 px): a 3x initial gain sharpens it.
         _remedy("saliency_sharp_centre", "AG-DQN, saliency placement (gain 3), centre layout",
                 remedies=["saliency", "centre"], glimpse_kwargs={"saliency_gain": 3.0}),
+        # Its imitation ceiling is 0.89 against the 4-glimpse default's 0.84 (docs/results/ceiling): more coverage
+        # (50% of 64x64), the same glimpse size and remedies.
+        _remedy("saliency_centre_g8", "AG-DQN, saliency placement with the centre layout, 8 glimpses",
+                remedies=["saliency", "centre"], n_glimpses=8),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
