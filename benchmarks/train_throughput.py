@@ -19,6 +19,9 @@ smoke run of a couple of minutes). Parts, each optional:
   processes hits them alike. Reported: the median env steps/s over the rounds, its ratio to SB3 DQN's
   median, and the replay ratio (trained transitions per collected env step: batch x trained steps per sequence /
   train_freq; RecurrentPPO: its epochs).
+  ``--agents`` may add ``agdqn_x2``, ``drqn_x2`` and ``ddqn_x2``: the key collecting from 2 envs in
+  ``SubprocVecEnv`` workers at half the train_freq (the same replay ratio), so that the two envs render on both
+  cores while the training process waits for them (docs/zoo.md's ``--vec-env subproc``).
 - **vector**: the same on ``CartPoleNoVelocity-v1`` (registered by sb3_agdqn): ``MlpDRQNPolicy`` (the drqn key's
   entry), our ``MlpPolicy`` (the ddqn key's), SB3's ``DQN("MlpPolicy")`` (the ddqn entry's hyperparameters) and
   ``RecurrentPPO("MlpLstmPolicy")``.
@@ -57,7 +60,9 @@ import numpy as np
 import torch as th
 from stable_baselines3 import DQN
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.type_aliases import TrainFreq
+from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import uav_env  # noqa: F401  (registers the env ids)
 from sb3_agdqn import AGDQN
@@ -69,12 +74,16 @@ VECTOR_ID = "CartPoleNoVelocity-v1"
 IMAGE_AGENTS = ("agdqn", "darqn", "drqn", "ddqn", "sb3_dqn", "ppo_lstm")
 # Not run by default: our feed-forward loop on SB3 DQN's exact work (plain targets, no Double DQN forward), and
 # AG-DQN's paper network (the agdqn key with paper=True; the key's default network adds saliency + centre).
-EXTRA_AGENTS = ("ddqn_single", "agdqn_paper")
-OURS = ("agdqn", "agdqn_paper", "darqn", "drqn", "ddqn", "ddqn_single")
+# "<key>_x2": the key collecting from 2 envs in SubprocVecEnv workers at train_freq / 2 (the same replay ratio;
+# docs/zoo.md's `--vec-env subproc -params n_envs:2 train_freq:2`): rendering runs on both cores.
+IN_WORKERS = ("agdqn_x2", "drqn_x2", "ddqn_x2")
+EXTRA_AGENTS = ("ddqn_single", "agdqn_paper", *IN_WORKERS)
+OURS = ("agdqn", "agdqn_paper", "darqn", "drqn", "ddqn", "ddqn_single", *IN_WORKERS)
 VECTOR_AGENTS = ("drqn", "ddqn", "sb3_dqn", "ppo_lstm")
 LABELS = {"agdqn": "AG-DQN", "darqn": "DARQN", "drqn": "DRQN", "ddqn": "Double DQN (ours)",
           "ddqn_single": "ddqn key with double_q=False (ours)", "agdqn_paper": "AG-DQN, paper network (paper=True)",
-          "sb3_dqn": "SB3 DQN", "ppo_lstm": "RecurrentPPO (sb3-contrib)"}
+          "sb3_dqn": "SB3 DQN", "ppo_lstm": "RecurrentPPO (sb3-contrib)",
+          **{agent: f"{agent[:-3]} key, 2 envs in SubprocVecEnv workers, train_freq / 2" for agent in IN_WORKERS}}
 VECTOR_LABELS = {"drqn": "MlpDRQNPolicy (ours)", "ddqn": "MlpPolicy Double DQN (ours)", "sb3_dqn": "SB3 DQN MlpPolicy",
                  "ppo_lstm": "RecurrentPPO MlpLstmPolicy"}
 # The experiments' ppo_lstm values, on one env (every agent here collects from one env).
@@ -92,11 +101,14 @@ def zoo_entry(key: str, env_id: str) -> dict[str, Any]:
 
 
 def replay_ratio(model: BaseAlgorithm) -> float:
-    """Trained transitions per collected env step: sequences x trained steps / train_freq; PPO: its epochs."""
+    """
+    Trained transitions per collected env step: sequences x trained steps / (train_freq x envs; train_freq counts
+    calls of ``env.step``); PPO: its epochs.
+    """
     if isinstance(model, DQN):  # AGDQN too
         frequency = cast(TrainFreq, model.train_freq).frequency  # converted by _setup_model
         steps = int(model.sequence_length or 1) if isinstance(model, AGDQN) else 1
-        return model.batch_size * steps / frequency
+        return model.batch_size * steps / (frequency * model.n_envs)
     return float(getattr(model, "n_epochs", 1))
 
 
@@ -110,30 +122,42 @@ def build(agent: str, env_id: str, image_size: int | None, buffer_size: int, lea
     vector = env_id == VECTOR_ID
     ddqn = zoo_entry("ddqn", env_id)
     env_kwargs = dict(ddqn.get("env_kwargs") or {})
+    in_workers = agent in IN_WORKERS
     if agent in OURS:
-        entry = zoo_entry({"ddqn_single": "ddqn", "agdqn_paper": "agdqn"}.get(agent, agent), env_id)
+        key = agent[:-3] if in_workers else {"ddqn_single": "ddqn", "agdqn_paper": "agdqn"}.get(agent, agent)
+        entry = zoo_entry(key, env_id)
         env_kwargs = dict(entry.get("env_kwargs") or {})
         if agent == "agdqn_paper":
             entry["policy_kwargs"] = {**entry["policy_kwargs"], "paper": True}
     if image_size is not None:
         base_size = int(gym.spec(env_id).kwargs.get("image_size", image_size))
         env_kwargs["image_size"] = image_size
-        if agent in ("agdqn", "agdqn_paper") and "glimpse_size" in entry.get("policy_kwargs", {}):
+        if agent in ("agdqn", "agdqn_paper", "agdqn_x2") and "glimpse_size" in entry.get("policy_kwargs", {}):
             # As the experiments' --image-size: the same K glimpses covering the same share of the image.
             entry = copy.deepcopy(entry)
             entry["policy_kwargs"]["glimpse_size"] = scaled_glimpse_size(
                 int(entry["policy_kwargs"]["glimpse_size"]), base_size, image_size)
-    env = gym.make(env_id, **env_kwargs)
+    if in_workers:
+        # The workers start afresh: the "uav_env:" prefix has gymnasium import the package that registers the id.
+        env: Any = make_vec_env(f"uav_env:{env_id}", n_envs=2, vec_env_cls=SubprocVecEnv, env_kwargs=env_kwargs)
+    else:
+        env = gym.make(env_id, **env_kwargs)
     common: dict[str, Any] = dict(seed=seed, device=device, verbose=0)
     if agent in OURS:
         kwargs = _algorithm_kwargs(entry)
         kwargs.update(buffer_size=buffer_size, learning_starts=learning_starts, **explore)
         if agent == "ddqn_single":
             kwargs["double_q"] = False
+        if in_workers:
+            if int(kwargs["train_freq"]) % 2:
+                raise ValueError(f"{agent}: the {key} entry's train_freq {kwargs['train_freq']} is odd")
+            kwargs["train_freq"] = int(kwargs["train_freq"]) // 2  # 2 transitions per env.step call
         ours = AGDQN(entry["policy"], env, **kwargs, **common)
         what = (f"{entry['policy']} batch {kwargs['batch_size']} x seq {ours.sequence_length} (+burn-in "
                 f"{ours.burn_in}), train_freq {kwargs['train_freq']}")
-        if agent in ("agdqn", "agdqn_paper"):
+        if in_workers:
+            what += " (per env.step of 2 envs)"
+        if agent in ("agdqn", "agdqn_paper", "agdqn_x2"):
             encoder = ours.q_net.encoder
             what += f", {encoder.n_glimpses} glimpses of {encoder.glimpse_size} px, remedies {ours.policy.remedies}"
         model: BaseAlgorithm = ours

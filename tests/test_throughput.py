@@ -265,3 +265,38 @@ def test_recurrent_and_noisy_collection_still_run_every_step(monkeypatch: pytest
         calls = _count_steps(model, monkeypatch)
         model.learn(40)
         assert len(calls) == 40, case
+
+
+# ----------------------------------------------------------------- collection in worker processes
+@pytest.mark.parametrize("key", ["agdqn", "ddqn"])
+def test_subproc_collection_trains_as_dummy(key: str) -> None:
+    """
+    ``--vec-env subproc -params n_envs:2 train_freq:2`` (docs/zoo.md): the two UAV envs render in worker
+    processes, and a seed trains to the same weights as with both envs in the training process. The workers
+    start afresh (forkserver): the ``uav_env:`` prefix makes gymnasium import the package that registers the id.
+    """
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    from sb3_agdqn import zoo
+
+    zoo.register()  # the UAV ids
+    if "UAVObstacleAvoidanceSmall-v0" not in gym.envs.registry:
+        pytest.skip("uav_env is not importable")
+    entry = zoo.load_config(zoo.default_config(key))["UAVObstacleAvoidanceSmall-v0"]
+    policy_kwargs = zoo.eval_policy_kwargs(entry["policy_kwargs"]) if "policy_kwargs" in entry else {}
+    if key == "agdqn":
+        policy_kwargs.update(n_glimpses=2, glimpse_size=8, lstm_hidden_size=16)
+    weights = []
+    for vec_env_cls in (DummyVecEnv, SubprocVecEnv):
+        env = make_vec_env("uav_env:UAVObstacleAvoidanceSmall-v0", n_envs=2, seed=5, vec_env_cls=vec_env_cls,
+                           env_kwargs=dict(image_size=36, **entry.get("env_kwargs", {})))
+        try:
+            model = AGDQN(entry["policy"], env, policy_kwargs=policy_kwargs, learning_starts=40, train_freq=2,
+                          batch_size=4, buffer_size=1000, seed=5, device="cpu")
+            model.learn(120)
+            assert model.num_timesteps == 120 and model._n_updates > 0
+            weights.append(th.cat([p.detach().flatten() for p in model.policy.parameters()]))
+        finally:
+            env.close()
+    assert th.equal(weights[0], weights[1])
