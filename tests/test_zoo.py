@@ -128,6 +128,22 @@ def test_train_then_enjoy_cartpole(tmp_path, monkeypatch, capsys):
 
 
 @needs_uav
+def test_train_with_envs_in_worker_processes(tmp_path, monkeypatch):
+    # docs/zoo.md's `--vec-env subproc -params n_envs:2 train_freq:2`: the workers start afresh and must still find
+    # the UAV id; both envs collect, and the replay ratio of the entry is kept.
+    monkeypatch.chdir(tmp_path)
+    zoo.main(
+        ["train", "--algo", "drqn", "--env", "UAVObstacleAvoidanceSmall-v0", "--vec-env", "subproc", "-n", "80",
+         "-params", "n_envs:2", "train_freq:2", "learning_starts:40", "batch_size:4", "-f", "logs", *FAST,
+         "--env-kwargs", "image_size:36"]
+    )  # fmt: skip
+    run = latest_run(tmp_path / "logs", "drqn", "UAVObstacleAvoidanceSmall-v0")
+    assert (run / "0.monitor.csv").exists() and (run / "1.monitor.csv").exists()
+    model = AGDQN.load(run / "UAVObstacleAvoidanceSmall-v0.zip", device="cpu")
+    assert model.n_envs == 2 and model.num_timesteps >= 80 and model.train_freq.frequency == 2
+
+
+@needs_uav
 def test_train_then_enjoy_uav_small_with_config_env_kwargs(tmp_path, monkeypatch, capsys):
     # image_size in the config only (the zoo forgets such env_kwargs for its eval env), the layout split from
     # the command line: both must reach training, evaluation and enjoy.
