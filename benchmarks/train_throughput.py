@@ -123,6 +123,7 @@ def build(agent: str, env_id: str, image_size: int | None, buffer_size: int, lea
     ddqn = zoo_entry("ddqn", env_id)
     env_kwargs = dict(ddqn.get("env_kwargs") or {})
     in_workers = agent in IN_WORKERS
+    key: str | None = None  # the zoo key of our agents
     if agent in OURS:
         key = agent[:-3] if in_workers else {"ddqn_single": "ddqn", "agdqn_paper": "agdqn"}.get(agent, agent)
         entry = zoo_entry(key, env_id)
@@ -132,7 +133,7 @@ def build(agent: str, env_id: str, image_size: int | None, buffer_size: int, lea
     if image_size is not None:
         base_size = int(gym.spec(env_id).kwargs.get("image_size", image_size))
         env_kwargs["image_size"] = image_size
-        if agent in ("agdqn", "agdqn_paper", "agdqn_x2") and "glimpse_size" in entry.get("policy_kwargs", {}):
+        if key == "agdqn" and "glimpse_size" in entry.get("policy_kwargs", {}):
             # As the experiments' --image-size: the same K glimpses covering the same share of the image.
             entry = copy.deepcopy(entry)
             entry["policy_kwargs"]["glimpse_size"] = scaled_glimpse_size(
@@ -157,7 +158,7 @@ def build(agent: str, env_id: str, image_size: int | None, buffer_size: int, lea
                 f"{ours.burn_in}), train_freq {kwargs['train_freq']}")
         if in_workers:
             what += " (per env.step of 2 envs)"
-        if agent in ("agdqn", "agdqn_paper", "agdqn_x2"):
+        if key == "agdqn":
             encoder = ours.q_net.encoder
             what += f", {encoder.n_glimpses} glimpses of {encoder.glimpse_size} px, remedies {ours.policy.remedies}"
         model: BaseAlgorithm = ours
