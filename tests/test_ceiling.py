@@ -117,6 +117,32 @@ def test_chase_camera_sees_more_than_the_eye_camera_and_bad_values_are_named():
             gym.make("UAVObstacleAvoidanceSmall-v0", image_size=32, **{key: value})
 
 
+def test_placement_noise_adds_its_reinforce_loss_to_the_imitation_and_leaves_nothing_behind(monkeypatch):
+    from sb3_agdqn.experiments import ceiling
+
+    calls = []
+
+    def recording(log_probs, step_losses, mask):
+        calls.append((tuple(log_probs.shape), bool(log_probs.requires_grad), float(step_losses.min())))
+        return ceiling_loss(log_probs, step_losses, mask)
+
+    ceiling_loss = ceiling.placement_reinforce_loss
+    monkeypatch.setattr(ceiling, "placement_reinforce_loss", recording)
+    spec = _spec("agdqn", policy_overrides={"glimpse_kwargs": {"placement_noise": 0.2}})
+    imitation = Imitation(spec)
+    imitation.dataset = [imitation.fly(imitation.train_env, k, k, beta=1.0) for k in range(2)]
+    assert np.isfinite(imitation.train(3))
+    lengths = {len(e.frames) for e in imitation.dataset}  # a batch of 2 is as long as its longest episode
+    assert len(calls) == 3
+    assert all(shape[0] == 2 and shape[1] in lengths and grad and low >= 0 for shape, grad, low in calls), calls
+    assert imitation.q_net.encoder.take_placement_log_probs() is None  # flying (no grad) sampled nothing
+    calls.clear()
+    plain = Imitation(_spec("agdqn"))
+    plain.dataset = imitation.dataset
+    plain.train(2)
+    assert calls == [], "without placement noise the imitation loss is the cross-entropy alone"
+
+
 def test_policy_overrides_reach_the_imitated_policy():
     spec = _spec("agdqn", policy_overrides={"remedies": ["centre"]})
     assert tuple(Imitation(spec).policy.remedies) == ("centre",)

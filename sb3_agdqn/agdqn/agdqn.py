@@ -26,6 +26,11 @@ from torch.nn import functional as F
 
 from sb3_agdqn.agdqn.policies import POLICY_ALIASES, AGDQNPolicy, pin_remedies
 from sb3_agdqn.common.distributional import categorical_loss, categorical_projection
+from sb3_agdqn.common.placement import (
+    check_placement_loss_coef,
+    placement_reinforce_loss,
+    take_placement_log_probs,
+)
 from sb3_agdqn.common.policies import RecurrentQPolicy, state_to_numpy
 from sb3_agdqn.common.sequence_buffer import PrioritizedSequenceReplayBuffer, SequenceReplayBuffer
 from sb3_agdqn.common.targets import n_step_targets, take_actions, take_steps
@@ -118,6 +123,9 @@ class AGDQN(DQN):
     :param glimpse_diagnostics: AG-DQN only (issue 16): per training call, log the norm of the gradient that
         reaches the glimpse locations through the sampler (``glimpse/grad_sampler``) and through the Gating
         Mechanism (``glimpse/grad_gating``); off, it costs nothing
+    :param placement_loss_coef: AG-DQN only (issue 16): weight of the placement's REINFORCE loss
+        (:mod:`sb3_agdqn.common.placement`), which a policy with ``glimpse_kwargs=dict(placement_noise=sigma)``,
+        sigma > 0, trains with; the step's TD loss is its negative reward. Without placement noise it does nothing
 
     The other arguments are those of :class:`stable_baselines3.DQN` (``buffer_size`` counts steps; the
     paper's Table 1 uses 32,768, gamma 0.999, batch 32 sequences, Adam with AMSGrad
@@ -158,6 +166,7 @@ class AGDQN(DQN):
         exploration_decay: str = "linear",
         exploration_decay_rate: float = 5e-4,
         glimpse_diagnostics: bool = False,
+        placement_loss_coef: float = 1.0,
         max_grad_norm: float = 10,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -227,6 +236,8 @@ class AGDQN(DQN):
         self.exploration_decay = exploration_decay
         self.exploration_decay_rate = exploration_decay_rate
         self.glimpse_diagnostics = glimpse_diagnostics
+        self.placement_loss_coef = check_placement_loss_coef(placement_loss_coef)
+        self._placement_losses: list[th.Tensor] = []  # this train() call's, for the logger
         if self._builds_glimpse_policy():
             self.policy_kwargs = pin_remedies(self.policy_kwargs)  # the zip then names the network it holds
         # Recurrent state of the collecting policy, one row per env, and the state it acted from.
@@ -440,6 +451,7 @@ class AGDQN(DQN):
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         losses = []
+        self._placement_losses = []
         if self.replay_buffer.n_valid_starts() == 0:
             return  # no step has its next observation yet (possible with learning_starts=0)
         encoder = self._glimpse_encoder() if getattr(self, "glimpse_diagnostics", False) else None
@@ -462,6 +474,8 @@ class AGDQN(DQN):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         # One device -> host copy per call, not per gradient step.
         self.logger.record("train/loss", float(th.stack(losses).double().mean()) if losses else float("nan"))
+        if self._placement_losses:
+            self.logger.record("glimpse/placement_loss", float(th.stack(self._placement_losses).double().mean()))
         coverage = getattr(self.policy, "coverage", None)
         if coverage is not None:
             self.logger.record("train/glimpse_coverage", coverage)
@@ -501,7 +515,9 @@ class AGDQN(DQN):
         # picks the Double DQN bootstrap action, so that step runs without a graph (same values).
         # The actions reach only a core that reads the previous action (R2D2's input); the last step's is the
         # state's entry for the bootstrap step.
+        take_placement_log_probs(self.q_net.encoder)  # drop placements sampled outside a loss (a user's forward)
         online_out, online_end = self.q_net.unroll_frames(frames[:, :steps], online_state, actions)
+        placement_log_probs = take_placement_log_probs(self.q_net.encoder)
         with th.no_grad():
             returns, bootstrap_index, bootstrap_discount = n_step_targets(
                 rewards, terminated, mask, self.gamma, self.n_steps
@@ -540,11 +556,15 @@ class AGDQN(DQN):
             abs_td_errors = per_step.detach()
         weights = data.weights.float().view(-1, 1)
         loss = (per_step * mask * weights).sum() / mask.sum().clamp(min=1.0)
+        if placement_log_probs is not None:
+            placement_loss = placement_reinforce_loss(placement_log_probs, per_step.detach(), mask)
+            self._placement_losses.append(placement_loss.detach())
+            loss = loss + self.placement_loss_coef * placement_loss
         return loss, abs_td_errors, mask
 
     # ----------------------------------------------------------- checkpoints
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_collection_state", "_state_before_action"]
+        return [*super()._excluded_save_params(), "_collection_state", "_state_before_action", "_placement_losses"]
 
     @staticmethod
     def minimal_buffer_size(path: str | pathlib.Path) -> int:

@@ -24,6 +24,7 @@ from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import VecTransposeImage
 
 from sb3_agdqn.agdqn.agdqn import AGDQN
+from sb3_agdqn.common.placement import placement_reinforce_loss, take_placement_log_probs
 from sb3_agdqn.common.policies import RecurrentQPolicy
 from sb3_agdqn.common.uav import EPISODE_OUTCOMES, episode_outcome
 from sb3_agdqn.experiments.envs import import_env_packages
@@ -171,12 +172,17 @@ class Imitation:
             for b, episode in enumerate(batch):
                 n = len(episode.frames)
                 frames[b, :n], optimal[b, :n], valid[b, :n] = episode.frames, episode.optimal, True
+            take_placement_log_probs(self.q_net.encoder)  # drop placements sampled outside this loss
             out, _ = self.q_net.unroll(th.as_tensor(frames, device=self.device), self.q_net.initial_state(len(batch)))
             logits = self.q_net.q_values(out)
             opt = th.as_tensor(optimal, device=self.device)
             log_p = th.logsumexp(logits.masked_fill(~opt, -th.inf), -1) - th.logsumexp(logits, -1)
             mask = th.as_tensor(valid, device=self.device)
-            loss = -th.where(mask, log_p, 0.0).sum() / mask.sum()  # padded steps have no optimal action
+            step_losses = th.where(mask, -log_p, 0.0)  # padded steps have no optimal action
+            loss = step_losses.sum() / mask.sum()
+            placement_log_probs = take_placement_log_probs(self.q_net.encoder)
+            if placement_log_probs is not None:  # AG-DQN with `placement_noise`: as AGDQN's loss, coefficient 1
+                loss = loss + placement_reinforce_loss(placement_log_probs, step_losses.detach(), mask.float())
             self.optimizer.zero_grad()
             loss.backward()
             th.nn.utils.clip_grad_norm_(self.q_net.parameters(), 10.0)

@@ -183,6 +183,10 @@ STUDIES: dict[str, list[StudyEntry]] = {
         # (50% of 64x64), the same glimpse size and remedies.
         _remedy("saliency_centre_g8", "AG-DQN, saliency placement with the centre layout, 8 glimpses",
                 remedies=["saliency", "centre"], n_glimpses=8),
+        # The maps' gains never left their start under the Q-loss alone (session 9's saliency probe): the placement
+        # gets a REINFORCE signal of its own, sampled 0.2 (6.4 px at 64 px) around the emitted centres.
+        _remedy("saliency_reinforce_centre", "AG-DQN, saliency placement with REINFORCE (noise 0.2), centre layout",
+                remedies=["saliency", "centre"], glimpse_kwargs={"placement_noise": 0.2}),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),

@@ -26,6 +26,11 @@ Remedies of issue 16 (``remedies=(...)``; the default ``()`` is the paper's netw
               state's ``locations`` hold the step's own glimpses, as with ``gist_timing="current"``
     "where"   each glimpse's attention token embeds its location (RAM's what + where): the context then says
               where the agent saw what; the paper's tokens, pooled over the glimpses, do not
+
+``placement_noise=sigma > 0`` (any emitter; not in the paper): while the encoder trains with gradient, each step's
+glimpses are cut at ``L_t + sigma * eps`` and the log-density of the offsets is kept for a REINFORCE loss
+(:mod:`sb3_agdqn.common.placement`, taken by :meth:`GlimpseNetworkEncoder.take_placement_log_probs`). Acting,
+evaluation and the target network use ``L_t`` itself.
 """
 
 import math
@@ -36,6 +41,7 @@ import torch as th
 from gymnasium import spaces
 from torch import nn
 
+from sb3_agdqn.common.placement import check_placement_noise
 from sb3_agdqn.nets.agdqn.attention import GlimpseAttention
 from sb3_agdqn.nets.agdqn.emission import EmissionNetwork
 from sb3_agdqn.nets.agdqn.extraction import ExtractionNetwork
@@ -168,6 +174,9 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
     :param saliency_prior_width: remedy "saliency": width of each glimpse's initial Gaussian prior (normalised
         units, the image spans 2)
     :param saliency_gain: remedy "saliency": initial weight of the frame's standardised maps against the prior
+    :param placement_noise: standard deviation (normalised units, the image spans 2) of the offsets added to the
+        glimpse locations in training forward passes with gradient, for the placement's REINFORCE loss; 0 (the
+        default, and the paper) adds none
     """
 
     uses_hidden = True
@@ -202,8 +211,10 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         saliency_channels: int = 16,
         saliency_prior_width: float = 0.5,
         saliency_gain: float = 1.0,
+        placement_noise: float = 0.0,
     ) -> None:
         remedies = check_remedies(remedies)
+        placement_noise = check_placement_noise(placement_noise)
         if n_glimpses < 1:
             raise ValueError(f"`n_glimpses` must be >= 1, got {n_glimpses}")
         if glimpse_size < 1:
@@ -228,6 +239,8 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         self.use_second_lstm = use_second_lstm
         self.remedies = remedies
         self.detach_locations = "detach" in remedies
+        self.placement_noise = placement_noise
+        self._placement_log_probs: list[th.Tensor] = []
         if gist_to_gating and "gist" not in remedies:
             raise ValueError("`gist_to_gating=True` needs the remedy 'gist' in `remedies`")
         self.gist = GistNetwork(n_channels, (height, width), gist_size, gist_dim) if "gist" in remedies else None
@@ -280,6 +293,7 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
             layout = centred_initial_locations(n_glimpses, (height, width), extent)
         else:
             extent, layout = (1.0, 1.0), initial_locations(n_glimpses, (height, width))
+        self.extent = (float(extent[0]), float(extent[1]))
         self.register_buffer("init_locations", layout.float())
         self.second_lstm = nn.LSTMCell(hidden_dim, second_lstm_size) if use_second_lstm else None
         self.second_lstm_size = second_lstm_size
@@ -322,9 +336,12 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         assert state is not None, "the Attention Mechanism needs LSTM1's previous hidden state"
         if self.emits_for_current_frame:
             locations = self._current_locations(encoded, state)
-            self._emitted = (_frame_key(encoded), locations)  # advance() of this step stores them in the state
         else:
             locations = state_field(state, "locations")
+        if self.placement_noise > 0 and self.training and th.is_grad_enabled():
+            locations = self._sample_placement(locations)
+        if self.emits_for_current_frame:
+            self._emitted = (_frame_key(encoded), locations)  # advance() of this step stores them in the state
         batch = encoded.shape[0]
         for_sampler, for_gating = locations, locations.detach() if self.detach_locations else locations
         if self.track_location_grads and locations.requires_grad and th.is_grad_enabled():
@@ -351,6 +368,22 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
             glimpse_size=self.glimpse_size,
         )
         return g_t, report
+
+    def _sample_placement(self, mean: th.Tensor) -> th.Tensor:
+        """``mean + sigma * eps``, kept inside the emitter's extent; records the offsets' log-density."""
+        sample = mean + self.placement_noise * th.randn_like(mean)
+        log_prob = th.distributions.Normal(mean, self.placement_noise).log_prob(sample.detach())
+        self._placement_log_probs.append(log_prob.sum(dim=(1, 2)))
+        limit = mean.new_tensor(self.extent)
+        return th.maximum(th.minimum(sample, limit), -limit)
+
+    def take_placement_log_probs(self) -> th.Tensor | None:
+        """
+        ``(B, T)`` log-densities of the placements sampled since the last call, one column per step in order
+        (``None`` if none was), then forget them.
+        """
+        log_probs, self._placement_log_probs = self._placement_log_probs, []
+        return th.stack(log_probs, dim=1) if log_probs else None
 
     def _current_locations(self, encoded: th.Tensor, state: RecurrentState) -> th.Tensor:
         """

@@ -1,0 +1,161 @@
+"""Issue 16: the glimpse placement's own learning signal (``placement_noise`` and its REINFORCE loss)."""
+
+import math
+
+import pytest
+import torch as th
+from helpers import make_image_env
+from stable_baselines3.common.logger import configure
+from test_remedies import FAST, make_policy, random_obs, small_kwargs
+
+from sb3_agdqn import AGDQN
+from sb3_agdqn.common.placement import placement_reinforce_loss, take_placement_log_probs
+
+SIGMA = 0.2
+DEFAULT = ("saliency", "centre")
+
+
+def noisy_policy(remedies: tuple[str, ...] = DEFAULT, sigma: float = SIGMA, seed: int = 0):
+    return make_policy(remedies, seed=seed, glimpse_kwargs={"placement_noise": sigma})
+
+
+# ------------------------------------------------------------------------------------------------ the loss
+
+
+def test_the_loss_makes_a_placement_more_likely_where_the_step_loss_was_lower() -> None:
+    log_probs = th.zeros(3, 2, requires_grad=True)
+    step_losses = th.tensor([[0.1, 1.0], [1.0, 1.0], [2.0, 1.0]])  # step 1: all equal, nothing to learn
+    placement_reinforce_loss(log_probs, step_losses, th.ones(3, 2)).backward()
+    grad = log_probs.grad
+    assert grad is not None
+    assert grad[0, 0] < 0 < grad[2, 0], "gradient descent must raise the best placement's log-density"
+    assert float(grad[:, 1].abs().max()) == 0.0
+
+
+def test_the_baseline_leaves_each_sequence_out_and_the_advantages_are_scale_free() -> None:
+    log_probs = th.zeros(3, 1, requires_grad=True)
+    step_losses = th.tensor([[0.0], [3.0], [3.0]])
+    placement_reinforce_loss(log_probs, step_losses, th.ones(3, 1)).backward()
+    small = log_probs.grad.clone()  # type: ignore[union-attr]
+    # Advantages -(0 - 3) = 3, -(3 - 1.5) = -1.5, -1.5; over their root mean square sqrt(4.5).
+    expected = -th.tensor([[3.0], [-1.5], [-1.5]]) / math.sqrt(4.5) / 3
+    th.testing.assert_close(small, expected)
+    log_probs.grad = None
+    placement_reinforce_loss(log_probs, 100 * step_losses, th.ones(3, 1)).backward()
+    th.testing.assert_close(log_probs.grad, small)
+
+
+def test_padded_steps_are_ignored_even_when_their_loss_is_not_finite() -> None:
+    log_probs = th.zeros(2, 2, requires_grad=True)
+    step_losses = th.tensor([[0.5, float("inf")], [1.0, float("nan")]])
+    mask = th.tensor([[1.0, 0.0], [1.0, 0.0]])
+    loss = placement_reinforce_loss(log_probs, step_losses, mask)
+    loss.backward()
+    assert math.isfinite(float(loss.detach()))
+    assert log_probs.grad is not None and bool(th.isfinite(log_probs.grad).all())
+    assert float(log_probs.grad[:, 1].abs().max()) == 0.0
+    # A single trained sequence has no baseline: nothing is scored.
+    alone = placement_reinforce_loss(log_probs, step_losses, th.tensor([[1.0, 0.0], [0.0, 0.0]]))
+    assert float(alone) == 0.0
+
+
+def test_mismatched_shapes_are_refused() -> None:
+    with pytest.raises(ValueError, match="one shape"):
+        placement_reinforce_loss(th.zeros(2, 3), th.zeros(2, 3), th.ones(3, 2))
+
+
+# --------------------------------------------------------------------------------------------- the encoder
+
+
+@pytest.mark.parametrize("remedies", [DEFAULT, ()], ids=["saliency", "paper-emission"])
+def test_training_with_gradient_samples_around_the_emitted_placement_and_records_one_column_per_step(
+    remedies: tuple[str, ...],
+) -> None:
+    policy, steps = noisy_policy(remedies), 3
+    plain = make_policy(remedies, glimpse_kwargs={"placement_noise": 0.0})
+    plain.load_state_dict(policy.state_dict())
+    obs, start = random_obs(2, steps), policy.initial_state(2)
+    policy.set_training_mode(True)
+    plain.set_training_mode(True)
+    out, state = policy.q_net.unroll(obs, start)
+    log_probs = take_placement_log_probs(policy.q_net.encoder)
+    assert log_probs is not None and log_probs.shape == (2, steps) and log_probs.requires_grad
+    assert take_placement_log_probs(policy.q_net.encoder) is None, "taken once"
+    reference, reference_state = plain.q_net.unroll(obs, start)
+    assert take_placement_log_probs(plain.q_net.encoder) is None, "no noise, nothing recorded"
+    assert not th.allclose(out, reference), "the sampled glimpses must differ from the emitted ones"
+    extent = th.tensor(policy.q_net.encoder.extent)
+    assert bool((state.locations.abs() <= extent + 1e-6).all()), "samples stay inside the emitter's extent"
+    # The log-density has gradient to the emitter: the saliency maps (or the Emission Network) learn from it.
+    log_probs.sum().backward()
+    emitter = policy.q_net.encoder.emission
+    assert sum(float(p.grad.abs().sum()) for p in emitter.parameters() if p.grad is not None) > 0
+    del reference_state
+
+
+def test_acting_evaluation_and_no_grad_passes_use_the_emitted_placement() -> None:
+    policy = noisy_policy()
+    plain = make_policy(DEFAULT, glimpse_kwargs={"placement_noise": 0.0})
+    plain.load_state_dict(policy.state_dict())
+    obs, start = random_obs(2, 3), policy.initial_state(2)
+    policy.set_training_mode(False)
+    th.testing.assert_close(policy.q_net.unroll(obs, start)[0], plain.q_net.unroll(obs, start)[0])
+    policy.set_training_mode(True)
+    with th.no_grad():  # the target network's pass, and the burn-in
+        th.testing.assert_close(policy.q_net.unroll(obs, start)[0], plain.q_net.unroll(obs, start)[0])
+    assert take_placement_log_probs(policy.q_net.encoder) is None
+
+
+@pytest.mark.parametrize("value", [-0.1, float("nan"), "0.2", True])
+def test_bad_placement_noise_is_named(value: object) -> None:
+    with pytest.raises(ValueError, match="`placement_noise` must be a number >= 0"):
+        make_policy(DEFAULT, glimpse_kwargs={"placement_noise": value})
+
+
+# ------------------------------------------------------------------------------------------- the algorithm
+
+
+def make_model(sigma: float = SIGMA, **kwargs: object) -> AGDQN:
+    policy_kwargs = small_kwargs(DEFAULT, glimpse_kwargs={"placement_noise": sigma})
+    return AGDQN("AGDQNPolicy", make_image_env(), policy_kwargs=policy_kwargs, sequence_length=4, burn_in=1,
+                 seed=0, **{**FAST, **kwargs})  # type: ignore[arg-type]
+
+
+def emitter_grads(model: AGDQN, data) -> th.Tensor:
+    """The saliency CNN's gradient after one loss on ``data``, with the same placement noise each call."""
+    model.policy.set_training_mode(True)
+    th.manual_seed(2)
+    loss, _, _ = model._sequence_loss(data)
+    model.policy.optimizer.zero_grad()
+    loss.backward()
+    return th.cat([p.grad.flatten() for p in model.q_net.encoder.emission.convs.parameters()])
+
+
+def test_the_placement_loss_trains_the_emitter_is_logged_and_weighted_by_its_coefficient(tmp_path) -> None:
+    model = make_model()
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(60)
+    assert math.isfinite(model.logger.name_to_value["glimpse/placement_loss"])
+    data = model.replay_buffer.sample(4)
+    with_signal = emitter_grads(model, data)
+    model.placement_loss_coef = 0.0
+    without = emitter_grads(model, data)
+    assert not th.allclose(with_signal, without), "the REINFORCE term must reach the saliency CNN"
+    model.placement_loss_coef = 1.0
+    th.testing.assert_close(emitter_grads(model, data), with_signal)  # same batch, same noise: the same gradient
+    model.save(tmp_path / "model.zip")
+    loaded = AGDQN.load(tmp_path / "model.zip", env=make_image_env())
+    assert loaded.q_net.encoder.placement_noise == SIGMA and loaded.placement_loss_coef == 1.0
+
+
+def test_without_placement_noise_nothing_is_added_or_logged(tmp_path) -> None:
+    model = make_model(sigma=0.0)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(60)
+    assert "glimpse/placement_loss" not in model.logger.name_to_value
+
+
+@pytest.mark.parametrize("value", [-1.0, float("inf"), "1"])
+def test_bad_placement_loss_coef_is_named(value: object) -> None:
+    with pytest.raises(ValueError, match="`placement_loss_coef` must be a number >= 0"):
+        make_model(placement_loss_coef=value)
