@@ -5,6 +5,7 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 
 import uav_env  # noqa: F401  (registers the ids)
 from sb3_agdqn.experiments.__main__ import main
@@ -122,9 +123,11 @@ def test_placement_noise_adds_its_reinforce_loss_to_the_imitation_and_leaves_not
 
     calls = []
 
-    def recording(log_probs, step_losses, mask):
+    def recording(log_probs, step_losses, baseline, mask):
         calls.append((tuple(log_probs.shape), bool(log_probs.requires_grad), float(step_losses.min())))
-        return ceiling_loss(log_probs, step_losses, mask)
+        assert baseline.shape == step_losses.shape and not baseline.requires_grad
+        assert not th.equal(baseline, step_losses), "the baseline is the pass without noise"
+        return ceiling_loss(log_probs, step_losses, baseline, mask)
 
     ceiling_loss = ceiling.placement_reinforce_loss
     monkeypatch.setattr(ceiling, "placement_reinforce_loss", recording)

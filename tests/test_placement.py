@@ -22,46 +22,46 @@ def noisy_policy(remedies: tuple[str, ...] = DEFAULT, sigma: float = SIGMA, seed
 # ------------------------------------------------------------------------------------------------ the loss
 
 
-def test_the_loss_makes_a_placement_more_likely_where_the_step_loss_was_lower() -> None:
+def test_the_loss_makes_an_offset_more_likely_where_it_lowered_the_step_loss() -> None:
     log_probs = th.zeros(3, 2, requires_grad=True)
-    step_losses = th.tensor([[0.1, 1.0], [1.0, 1.0], [2.0, 1.0]])  # step 1: all equal, nothing to learn
-    placement_reinforce_loss(log_probs, step_losses, th.ones(3, 2)).backward()
+    step_losses = th.tensor([[0.1, 1.0], [1.0, 1.0], [2.0, 1.0]])
+    baseline = th.tensor([[1.0, 1.0], [1.0, 1.0], [1.0, 1.0]])  # step 1: the offsets changed nothing
+    placement_reinforce_loss(log_probs, step_losses, baseline, th.ones(3, 2)).backward()
     grad = log_probs.grad
     assert grad is not None
-    assert grad[0, 0] < 0 < grad[2, 0], "gradient descent must raise the best placement's log-density"
-    assert float(grad[:, 1].abs().max()) == 0.0
+    assert grad[0, 0] < 0 < grad[2, 0], "gradient descent must raise the helpful offset's log-density"
+    assert float(grad[1, 0]) == 0.0 and float(grad[:, 1].abs().max()) == 0.0
 
 
-def test_the_baseline_leaves_each_sequence_out_and_the_advantages_are_scale_free() -> None:
+def test_the_advantage_is_against_the_same_step_without_noise_and_scale_free() -> None:
     log_probs = th.zeros(3, 1, requires_grad=True)
-    step_losses = th.tensor([[0.0], [3.0], [3.0]])
-    placement_reinforce_loss(log_probs, step_losses, th.ones(3, 1)).backward()
+    step_losses = th.tensor([[5.0], [0.0], [3.0]])
+    baseline = th.tensor([[6.0], [1.0], [1.0]])  # a hard sequence can still gain: sequence 0's advantage is +1
+    placement_reinforce_loss(log_probs, step_losses, baseline, th.ones(3, 1)).backward()
     small = log_probs.grad.clone()  # type: ignore[union-attr]
-    # Advantages -(0 - 3) = 3, -(3 - 1.5) = -1.5, -1.5; over their root mean square sqrt(4.5).
-    expected = -th.tensor([[3.0], [-1.5], [-1.5]]) / math.sqrt(4.5) / 3
+    # Advantages 1, 1, -2 over their root mean square sqrt(2), averaged over 3 steps.
+    expected = -th.tensor([[1.0], [1.0], [-2.0]]) / math.sqrt(2.0) / 3
     th.testing.assert_close(small, expected)
     log_probs.grad = None
-    placement_reinforce_loss(log_probs, 100 * step_losses, th.ones(3, 1)).backward()
+    placement_reinforce_loss(log_probs, 100 * step_losses, 100 * baseline, th.ones(3, 1)).backward()
     th.testing.assert_close(log_probs.grad, small)
 
 
 def test_padded_steps_are_ignored_even_when_their_loss_is_not_finite() -> None:
     log_probs = th.zeros(2, 2, requires_grad=True)
     step_losses = th.tensor([[0.5, float("inf")], [1.0, float("nan")]])
+    baseline = th.tensor([[1.0, float("inf")], [0.5, 0.0]])
     mask = th.tensor([[1.0, 0.0], [1.0, 0.0]])
-    loss = placement_reinforce_loss(log_probs, step_losses, mask)
+    loss = placement_reinforce_loss(log_probs, step_losses, baseline, mask)
     loss.backward()
     assert math.isfinite(float(loss.detach()))
     assert log_probs.grad is not None and bool(th.isfinite(log_probs.grad).all())
     assert float(log_probs.grad[:, 1].abs().max()) == 0.0
-    # A single trained sequence has no baseline: nothing is scored.
-    alone = placement_reinforce_loss(log_probs, step_losses, th.tensor([[1.0, 0.0], [0.0, 0.0]]))
-    assert float(alone) == 0.0
 
 
 def test_mismatched_shapes_are_refused() -> None:
     with pytest.raises(ValueError, match="one shape"):
-        placement_reinforce_loss(th.zeros(2, 3), th.zeros(2, 3), th.ones(3, 2))
+        placement_reinforce_loss(th.zeros(2, 3), th.zeros(2, 3), th.zeros(2, 3), th.ones(3, 2))
 
 
 # --------------------------------------------------------------------------------------------- the encoder
@@ -159,3 +159,27 @@ def test_without_placement_noise_nothing_is_added_or_logged(tmp_path) -> None:
 def test_bad_placement_loss_coef_is_named(value: object) -> None:
     with pytest.raises(ValueError, match="`placement_loss_coef` must be a number >= 0"):
         make_model(placement_loss_coef=value)
+
+
+def test_the_baseline_is_the_same_steps_without_noise(monkeypatch) -> None:
+    import sb3_agdqn.agdqn.agdqn as agdqn_module
+
+    model = make_model()
+    model.learn(40)  # fills the buffer
+    seen = {}
+
+    def recording(log_probs, step_losses, baseline, mask):
+        seen.update(step_losses=step_losses, baseline=baseline)
+        return real(log_probs, step_losses, baseline, mask)
+
+    real = agdqn_module.placement_reinforce_loss
+    monkeypatch.setattr(agdqn_module, "placement_reinforce_loss", recording)
+    data = model.replay_buffer.sample(4)
+    model.policy.set_training_mode(True)
+    model._sequence_loss(data)
+    assert not seen["baseline"].requires_grad and not th.equal(seen["baseline"], seen["step_losses"])
+    # Without noise, the loss's own steps are the baseline: the same per-step values.
+    model.q_net.encoder.placement_noise = 0.0
+    loss_plain, _, _ = model._sequence_loss(data)
+    mask = data.mask[:, model.burn_in:].float()
+    th.testing.assert_close(loss_plain, (seen["baseline"] * mask).sum() / mask.sum())

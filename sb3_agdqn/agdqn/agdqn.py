@@ -541,26 +541,35 @@ class AGDQN(DQN):
 
         taken = take_actions(online_out, actions)
         if self.q_net.q_head.n_atoms == 1:
-            target_q = returns + bootstrap_discount * target_taken
-            per_step = F.smooth_l1_loss(taken, target_q, reduction="none")
-            abs_td_errors = (taken - target_q).abs().detach()
+            target: th.Tensor = returns + bootstrap_discount * target_taken
+            abs_td_errors = (taken - target).abs().detach()
         else:
             with th.no_grad():
-                target_dist = categorical_projection(
+                target = categorical_projection(
                     target_taken.exp().flatten(0, 1),
                     returns.flatten(),
                     bootstrap_discount.flatten(),
                     self.q_net_target.q_head.support,
                 ).view_as(target_taken)
-            per_step = categorical_loss(taken.flatten(0, 1), target_dist.flatten(0, 1)).view(-1, steps)
+        per_step = self._step_losses(taken, target)
+        if self.q_net.q_head.n_atoms > 1:
             abs_td_errors = per_step.detach()
         weights = data.weights.float().view(-1, 1)
         loss = (per_step * mask * weights).sum() / mask.sum().clamp(min=1.0)
         if placement_log_probs is not None:
-            placement_loss = placement_reinforce_loss(placement_log_probs, per_step.detach(), mask)
+            with th.no_grad():  # the self-critical baseline: the same steps with the emitted placements
+                plain_out, _ = self.q_net.unroll_frames(frames[:, :steps], online_state, actions)
+                baseline = self._step_losses(take_actions(plain_out, actions), target)
+            placement_loss = placement_reinforce_loss(placement_log_probs, per_step.detach(), baseline, mask)
             self._placement_losses.append(placement_loss.detach())
             loss = loss + self.placement_loss_coef * placement_loss
         return loss, abs_td_errors, mask
+
+    def _step_losses(self, taken: th.Tensor, target: th.Tensor) -> th.Tensor:
+        """``(B, L)`` loss per trained step: Huber on Q-values, or the cross-entropy of projected distributions."""
+        if self.q_net.q_head.n_atoms == 1:
+            return F.smooth_l1_loss(taken, target, reduction="none")
+        return categorical_loss(taken.flatten(0, 1), target.flatten(0, 1)).view(taken.shape[:2])
 
     # ----------------------------------------------------------- checkpoints
     def _excluded_save_params(self) -> list[str]:

@@ -6,14 +6,16 @@ neighbourhood. Measured over 20k steps, the saliency maps' learned gains never l
 placement stayed at the prior's mean (docs/results/remedies, "Round 4"). With ``placement_noise = sigma > 0`` the
 encoder, while it trains, cuts its glimpses at ``L = mu + sigma * eps`` instead of at the emitted ``mu`` and
 records ``log N(L; mu, sigma)``. This module turns those log-probabilities into a score-function (REINFORCE) loss
-with the step's own training loss as the negative reward: a placement whose glimpses let the network fit its
-target better than the batch's other placements at that step is made more likely. The gradient then carries what
+with the step's own training loss as the negative reward: an offset whose glimpses let the network fit its target
+better than the emitted placement does is made more likely. The gradient then carries what
 a glimpse ``sigma`` away would have seen (a finite difference at the scale of the noise), not only the 1-px
 neighbourhood. Acting and evaluation keep the deterministic ``mu``.
 
-The baseline is leave-one-out: the mean reward of the batch's other sequences at the same step, so it does not
-depend on the sequence it scores. Advantages are divided by their root mean square over the batch, so the
-coefficient does not depend on the scale of the loss (Huber TD errors, cross-entropy).
+The baseline is self-critical (as in SCST, Rennie et al. 2017): the same step's loss in a second pass without
+noise, from the same state and frames. The advantage then measures what the offset itself changed, not how hard
+the sequence is; a baseline over the batch's other sequences would mostly score the states. The second pass runs
+without gradient. Advantages are divided by their root mean square over the batch, so the coefficient does not
+depend on the scale of the loss (Huber TD errors, cross-entropy).
 """
 
 from __future__ import annotations
@@ -40,33 +42,32 @@ def check_placement_loss_coef(value: object) -> float:
     return float(value)
 
 
-def placement_reinforce_loss(log_probs: th.Tensor, step_losses: th.Tensor, mask: th.Tensor) -> th.Tensor:
+def placement_reinforce_loss(
+    log_probs: th.Tensor, step_losses: th.Tensor, baseline_losses: th.Tensor, mask: th.Tensor
+) -> th.Tensor:
     """
-    Score-function loss of the sampled glimpse placements.
+    Score-function loss of the sampled glimpse placements, with a self-critical baseline.
 
     :param log_probs: ``(B, T)`` log-density of each step's sampled placement (with gradient to the emitter)
-    :param step_losses: ``(B, T)`` the step's training loss (the reward is its negative; no gradient is taken)
+    :param step_losses: ``(B, T)`` the step's training loss with the sampled placements (the reward is its negative)
+    :param baseline_losses: ``(B, T)`` the same loss with the emitted placements themselves (no noise)
     :param mask: ``(B, T)`` 1 for trained steps, 0 for padding (their values are ignored, even if not finite)
-    :return: a scalar; 0 (with gradient) when fewer than 2 sequences are trained at every step
+    :return: a scalar (no gradient reaches the losses)
     """
-    if log_probs.shape != step_losses.shape or log_probs.shape != mask.shape:
+    shapes = {tuple(t.shape) for t in (log_probs, step_losses, baseline_losses, mask)}
+    if len(shapes) != 1:
         raise ValueError(
-            f"log_probs, step_losses and mask must have one shape, got {tuple(log_probs.shape)}, "
-            f"{tuple(step_losses.shape)} and {tuple(mask.shape)}"
+            f"log_probs, step_losses, baseline_losses and mask must have one shape, got "
+            f"{[tuple(t.shape) for t in (log_probs, step_losses, baseline_losses, mask)]}"
         )
     valid = mask > 0
     with th.no_grad():
-        reward = th.where(valid, -step_losses, th.zeros_like(step_losses))
-        count = valid.sum(dim=0, keepdim=True)
-        # Leave-one-out baseline: the mean over the other trained sequences at the same step.
-        others = (count - valid.long()).clamp(min=1)
-        baseline = (reward.sum(dim=0, keepdim=True) - reward) / others
-        scored = valid & (count >= 2)
-        advantage = th.where(scored, reward - baseline, th.zeros_like(reward))
-        n_scored = scored.sum().clamp(min=1)
-        scale = advantage.pow(2).sum().div(n_scored).sqrt().clamp(min=1e-8)
+        # The sampled placement did better than the emitted one where its loss is lower.
+        advantage = th.where(valid, baseline_losses - step_losses, th.zeros_like(step_losses))
+        n_valid = valid.sum().clamp(min=1)
+        scale = advantage.pow(2).sum().div(n_valid).sqrt().clamp(min=1e-8)
         advantage = advantage / scale
-    return -(th.where(scored, advantage * log_probs, th.zeros_like(log_probs))).sum() / n_scored
+    return -(th.where(valid, advantage * log_probs, th.zeros_like(log_probs))).sum() / n_valid
 
 
 def take_placement_log_probs(encoder: object) -> th.Tensor | None:

@@ -173,22 +173,30 @@ class Imitation:
                 n = len(episode.frames)
                 frames[b, :n], optimal[b, :n], valid[b, :n] = episode.frames, episode.optimal, True
             take_placement_log_probs(self.q_net.encoder)  # drop placements sampled outside this loss
-            out, _ = self.q_net.unroll(th.as_tensor(frames, device=self.device), self.q_net.initial_state(len(batch)))
-            logits = self.q_net.q_values(out)
+            frames_t = th.as_tensor(frames, device=self.device)
             opt = th.as_tensor(optimal, device=self.device)
-            log_p = th.logsumexp(logits.masked_fill(~opt, -th.inf), -1) - th.logsumexp(logits, -1)
             mask = th.as_tensor(valid, device=self.device)
-            step_losses = th.where(mask, -log_p, 0.0)  # padded steps have no optimal action
+            step_losses = self._step_losses(frames_t, opt, mask)
             loss = step_losses.sum() / mask.sum()
             placement_log_probs = take_placement_log_probs(self.q_net.encoder)
             if placement_log_probs is not None:  # AG-DQN with `placement_noise`: as AGDQN's loss, coefficient 1
-                loss = loss + placement_reinforce_loss(placement_log_probs, step_losses.detach(), mask.float())
+                with th.no_grad():  # the self-critical baseline: the emitted placements, without noise
+                    baseline = self._step_losses(frames_t, opt, mask)
+                loss = loss + placement_reinforce_loss(
+                    placement_log_probs, step_losses.detach(), baseline, mask.float())
             self.optimizer.zero_grad()
             loss.backward()
             th.nn.utils.clip_grad_norm_(self.q_net.parameters(), 10.0)
             self.optimizer.step()
             losses.append(float(loss.detach()))
         return float(np.mean(losses[-50:]))
+
+    def _step_losses(self, frames: th.Tensor, optimal: th.Tensor, valid: th.Tensor) -> th.Tensor:
+        """``(B, T)`` negative log-likelihood of the optimal-action set per step; 0 on padded steps."""
+        out, _ = self.q_net.unroll(frames, self.q_net.initial_state(frames.shape[0]))
+        logits = self.q_net.q_values(out)
+        log_p = th.logsumexp(logits.masked_fill(~optimal, -th.inf), -1) - th.logsumexp(logits, -1)
+        return th.where(valid, -log_p, 0.0)  # padded steps have no optimal action
 
     def evaluate(self, n_episodes: int) -> dict[str, float]:
         """Greedy success rate on eval layouts ``0..n-1``, and the share of each way an episode ended."""
