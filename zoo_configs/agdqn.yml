@@ -79,9 +79,9 @@ UAVObstacleAvoidanceDynamic-v0:
     image_size: 64
 
 # CartPole-v1 seeing only [x, theta] (sb3_agdqn.common.wrappers). Values: not in the paper. Checked by
-# tests/test_learning.py (slow): 100k steps, MlpDRQNPolicy 500.0 / 368.8 / 500.0 (seeds 0-2, 20 eval episodes;
-# the test asks >= 450, so seed 1 fails), the feed-forward MlpPolicy with the same values 9.3 / 9.3 / 9.1. Session 7
-# changed normalize, buffer_size, learning_rate, target_update_interval and tau (before: 214.2 / 497.6 / 93.3);
+# tests/test_learning.py (slow): 100k steps, MlpDRQNPolicy 458.2 / 500.0 / 500.0 (seeds 0-2, 20 eval episodes; the
+# test asks >= 450). Session 10 added prioritized_replay (before: 500.0 / 368.8 / 500.0); session 7 changed normalize,
+# buffer_size, learning_rate, target_update_interval and tau (before that: 214.2 / 497.6 / 93.3).
 # docs/results/cartpole has a curve per seed of each config tried. The experiments tool refuses `normalize`.
 CartPoleNoVelocity-v1: &cartpole
   policy: MlpDRQNPolicy
@@ -102,6 +102,7 @@ CartPoleNoVelocity-v1: &cartpole
   sequence_length: 16             # stored state + burn-in (R2D2 style)
   burn_in: 8
   n_steps: 3
+  prioritized_replay: true       # session 10: a solved run keeps training on its rare failures
   callback:
     - sb3_agdqn.common.callbacks.EpisodeMetricsCallback:
         window: 100
