@@ -76,8 +76,9 @@ UAVObstacleAvoidanceDynamic-v0:
 
 # CartPole-v1 seeing only [x, theta] (sb3_agdqn.common.wrappers). Values: not in the paper. Checked by
 # tests/test_learning.py (slow): 100k steps, MlpDRQNPolicy 458.2 / 500.0 / 500.0 (seeds 0-2, 20 eval episodes; the
-# test asks >= 450). Session 10 added prioritized_replay (before: 500.0 / 368.8 / 500.0); session 7 changed normalize,
-# buffer_size, learning_rate, target_update_interval and tau (before that: 214.2 / 497.6 / 93.3).
+# test asks >= 450), the feed-forward MlpPolicy 42.6 / 9.4 / 41.4. Session 10 added prioritized_replay (before:
+# 500.0 / 368.8 / 500.0); session 7 changed normalize, buffer_size, learning_rate, target_update_interval and tau
+# (before that: 214.2 / 497.6 / 93.3).
 # docs/results/cartpole has a curve per seed of each config tried. The experiments tool refuses `normalize`.
 CartPoleNoVelocity-v1: &cartpole
   policy: MlpDRQNPolicy
