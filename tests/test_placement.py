@@ -9,7 +9,7 @@ from stable_baselines3.common.logger import configure
 from test_remedies import FAST, make_policy, random_obs, small_kwargs
 
 from sb3_agdqn import AGDQN
-from sb3_agdqn.common.placement import placement_reinforce_loss, take_placement_log_probs
+from sb3_agdqn.nets.agdqn.placement import placement_reinforce_loss, take_placement_log_probs
 
 SIGMA = 0.2
 DEFAULT = ("saliency", "centre")

@@ -26,15 +26,15 @@ from torch.nn import functional as F
 
 from sb3_agdqn.agdqn.policies import POLICY_ALIASES, AGDQNPolicy, pin_remedies
 from sb3_agdqn.common.distributional import categorical_loss, categorical_projection
-from sb3_agdqn.common.placement import (
-    check_placement_loss_coef,
-    placement_reinforce_loss,
-    take_placement_log_probs,
-)
 from sb3_agdqn.common.policies import RecurrentQPolicy, state_to_numpy
 from sb3_agdqn.common.sequence_buffer import PrioritizedSequenceReplayBuffer, SequenceReplayBuffer
 from sb3_agdqn.common.targets import n_step_targets, take_actions, take_steps
 from sb3_agdqn.common.type_aliases import RecurrentState, SequenceSamples
+from sb3_agdqn.nets.agdqn.placement import (
+    check_placement_loss_coef,
+    placement_reinforce_loss,
+    take_placement_log_probs,
+)
 from sb3_agdqn.nets.core import RecurrentQNetwork
 
 SelfAGDQN = TypeVar("SelfAGDQN", bound="AGDQN")
@@ -124,7 +124,7 @@ class AGDQN(DQN):
         reaches the glimpse locations through the sampler (``glimpse/grad_sampler``) and through the Gating
         Mechanism (``glimpse/grad_gating``); off, it costs nothing
     :param placement_loss_coef: AG-DQN only (issue 16): weight of the placement's REINFORCE loss
-        (:mod:`sb3_agdqn.common.placement`), which a policy with ``glimpse_kwargs=dict(placement_noise=sigma)``,
+        (:mod:`sb3_agdqn.nets.agdqn.placement`), which a policy with ``glimpse_kwargs=dict(placement_noise=sigma)``,
         sigma > 0, trains with; the step's TD loss is its negative reward. Without placement noise it does nothing
 
     The other arguments are those of :class:`stable_baselines3.DQN` (``buffer_size`` counts steps; the

@@ -24,7 +24,6 @@ from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import VecTransposeImage
 
 from sb3_agdqn.agdqn.agdqn import AGDQN
-from sb3_agdqn.common.placement import placement_reinforce_loss, take_placement_log_probs
 from sb3_agdqn.common.policies import RecurrentQPolicy
 from sb3_agdqn.common.uav import EPISODE_OUTCOMES, episode_outcome
 from sb3_agdqn.experiments.envs import import_env_packages
@@ -33,6 +32,7 @@ from sb3_agdqn.experiments.overrides import split_key_value
 from sb3_agdqn.experiments.runs import check_device, write_json
 from sb3_agdqn.experiments.stats import stratified_bootstrap_ci
 from sb3_agdqn.experiments.studies import DEFAULT_ENV_ID, load_entry
+from sb3_agdqn.nets.agdqn.placement import placement_reinforce_loss, take_placement_log_probs
 
 # encoder name -> zoo config key whose policy (and policy_kwargs) is imitated
 ENCODERS: dict[str, str] = {"agdqn": "agdqn", "darqn": "darqn", "drqn": "drqn", "cnn": "ddqn"}

@@ -29,7 +29,7 @@ Remedies of issue 16 (``remedies=(...)``; the default ``()`` is the paper's netw
 
 ``placement_noise=sigma > 0`` (any emitter; not in the paper): while the encoder trains with gradient, each step's
 glimpses are cut at ``L_t + sigma * eps`` and the log-density of the offsets is kept for a REINFORCE loss
-(:mod:`sb3_agdqn.common.placement`, taken by :meth:`GlimpseNetworkEncoder.take_placement_log_probs`). Acting,
+(:mod:`sb3_agdqn.nets.agdqn.placement`, taken by :meth:`GlimpseNetworkEncoder.take_placement_log_probs`). Acting,
 evaluation and the target network use ``L_t`` itself.
 """
 
@@ -41,12 +41,12 @@ import torch as th
 from gymnasium import spaces
 from torch import nn
 
-from sb3_agdqn.common.placement import check_placement_noise
 from sb3_agdqn.nets.agdqn.attention import GlimpseAttention
 from sb3_agdqn.nets.agdqn.emission import EmissionNetwork
 from sb3_agdqn.nets.agdqn.extraction import ExtractionNetwork
 from sb3_agdqn.nets.agdqn.gating import GatingMechanism
 from sb3_agdqn.nets.agdqn.gist import GistNetwork
+from sb3_agdqn.nets.agdqn.placement import check_placement_noise
 from sb3_agdqn.nets.agdqn.saliency import SaliencyEmission
 from sb3_agdqn.nets.agdqn.spatial_transformer import (
     SpatialTransformer,
