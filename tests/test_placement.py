@@ -81,7 +81,7 @@ def test_training_with_gradient_samples_around_the_emitted_placement_and_records
     log_probs = take_placement_log_probs(policy.q_net.encoder)
     assert log_probs is not None and log_probs.shape == (2, steps) and log_probs.requires_grad
     assert take_placement_log_probs(policy.q_net.encoder) is None, "taken once"
-    reference, reference_state = plain.q_net.unroll(obs, start)
+    reference, _ = plain.q_net.unroll(obs, start)
     assert take_placement_log_probs(plain.q_net.encoder) is None, "no noise, nothing recorded"
     assert not th.allclose(out, reference), "the sampled glimpses must differ from the emitted ones"
     extent = th.tensor(policy.q_net.encoder.extent)
@@ -90,7 +90,6 @@ def test_training_with_gradient_samples_around_the_emitted_placement_and_records
     log_probs.sum().backward()
     emitter = policy.q_net.encoder.emission
     assert sum(float(p.grad.abs().sum()) for p in emitter.parameters() if p.grad is not None) > 0
-    del reference_state
 
 
 def test_acting_evaluation_and_no_grad_passes_use_the_emitted_placement() -> None:

@@ -30,11 +30,7 @@ from sb3_agdqn.common.policies import RecurrentQPolicy, state_to_numpy
 from sb3_agdqn.common.sequence_buffer import PrioritizedSequenceReplayBuffer, SequenceReplayBuffer
 from sb3_agdqn.common.targets import n_step_targets, take_actions, take_steps
 from sb3_agdqn.common.type_aliases import RecurrentState, SequenceSamples
-from sb3_agdqn.nets.agdqn.placement import (
-    check_placement_loss_coef,
-    placement_reinforce_loss,
-    take_placement_log_probs,
-)
+from sb3_agdqn.nets.agdqn.placement import check_non_negative, placement_reinforce_loss, take_placement_log_probs
 from sb3_agdqn.nets.core import RecurrentQNetwork
 
 SelfAGDQN = TypeVar("SelfAGDQN", bound="AGDQN")
@@ -236,7 +232,7 @@ class AGDQN(DQN):
         self.exploration_decay = exploration_decay
         self.exploration_decay_rate = exploration_decay_rate
         self.glimpse_diagnostics = glimpse_diagnostics
-        self.placement_loss_coef = check_placement_loss_coef(placement_loss_coef)
+        self.placement_loss_coef = check_non_negative("placement_loss_coef", placement_loss_coef)
         self._placement_losses: list[th.Tensor] = []  # this train() call's, for the logger
         if self._builds_glimpse_policy():
             self.policy_kwargs = pin_remedies(self.policy_kwargs)  # the zip then names the network it holds
@@ -540,9 +536,9 @@ class AGDQN(DQN):
             target_taken = take_actions(target_at_bootstrap, bootstrap_actions)  # (B, L[, atoms])
 
         taken = take_actions(online_out, actions)
-        if self.q_net.q_head.n_atoms == 1:
+        scalar = self.q_net.q_head.n_atoms == 1
+        if scalar:
             target: th.Tensor = returns + bootstrap_discount * target_taken
-            abs_td_errors = (taken - target).abs().detach()
         else:
             with th.no_grad():
                 target = categorical_projection(
@@ -552,8 +548,7 @@ class AGDQN(DQN):
                     self.q_net_target.q_head.support,
                 ).view_as(target_taken)
         per_step = self._step_losses(taken, target)
-        if self.q_net.q_head.n_atoms > 1:
-            abs_td_errors = per_step.detach()
+        abs_td_errors = ((taken - target).abs() if scalar else per_step).detach()
         weights = data.weights.float().view(-1, 1)
         loss = (per_step * mask * weights).sum() / mask.sum().clamp(min=1.0)
         if placement_log_probs is not None:

@@ -25,21 +25,17 @@ import math
 import torch as th
 
 
+def check_non_negative(name: str, value: object, meaning: str = "") -> float:
+    """``value`` as a float, or a ``ValueError`` naming the argument ``name`` and what is allowed."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+        raise ValueError(f"`{name}` must be a number >= 0{meaning}, got {value!r}")
+    return float(value)
+
+
 def check_placement_noise(value: object) -> float:
     """``placement_noise`` as a float, or a ``ValueError`` naming the argument and what is allowed."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-        raise ValueError(
-            f"`placement_noise` must be a number >= 0 (the standard deviation of the sampled glimpse offsets, in "
-            f"normalised image units where the image spans 2; 0 turns the placement signal off), got {value!r}"
-        )
-    return float(value)
-
-
-def check_placement_loss_coef(value: object) -> float:
-    """``placement_loss_coef`` as a float, or a ``ValueError`` naming the argument and what is allowed."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-        raise ValueError(f"`placement_loss_coef` must be a number >= 0, got {value!r}")
-    return float(value)
+    return check_non_negative("placement_noise", value, " (the standard deviation of the sampled glimpse offsets, in "
+                              "normalised image units where the image spans 2; 0 turns the placement signal off)")
 
 
 def placement_reinforce_loss(
