@@ -94,7 +94,8 @@ def test_the_saliency_runs_once_per_step_and_the_state_keeps_what_was_cut(second
     memory = policy.initial_state(1).h2 if second_lstm else policy.initial_state(1).h  # h2_{t-1}, or h1_{t-1}
     assert encoder.emission.top_down.in_features == memory.shape[-1]
     calls = []
-    encoder.emission.register_forward_hook(lambda *_: calls.append(1))
+    maps = encoder.emission.maps  # every placement goes through the maps (the encoder may keep them for a target)
+    encoder.emission.maps = lambda *args: (calls.append(1), maps(*args))[1]
     with th.no_grad():
         encoder.emission.top_down.weight.normal_(generator=th.Generator().manual_seed(0))  # the memory counts
         state = policy.initial_state(1)

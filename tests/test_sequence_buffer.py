@@ -374,7 +374,9 @@ def test_pickle_round_trip_and_device_reassign():
     np.random.seed(3)
     b = clone.sample(16)
     for x, y in zip(a, b):
-        if isinstance(x, tuple):
+        if x is None:  # observation_infos: the buffer keeps none
+            assert y is None
+        elif isinstance(x, tuple):
             for u, v in zip(x, y):
                 assert th.equal(u, v)
         else:

@@ -24,6 +24,7 @@ __all__ = [
     "INFO_COLLISION",
     "INFO_FLIGHT_DISTANCE",
     "INFO_KEYS",
+    "INFO_OBSTACLE_AHEAD",
     "INFO_SUCCESS",
     "LEFT",
     "RIGHT",
@@ -39,6 +40,10 @@ INFO_FLIGHT_DISTANCE = "flight_distance"  # metres flown this episode (the paper
 INFO_SUCCESS = "is_success"  # crossed the finish line (SB3's and HER's key)
 INFO_COLLISION = "collision"  # hit an obstacle or a wall
 INFO_COLLIDED_WITH = "collided_with"  # what was hit: HIT_OBSTACLE, HIT_WALL, or None
+# (u0, v0, u1, v1) float32: where the frame shows the obstacle a forward flight would hit, in the glimpses' [-1, 1]
+# image coordinates (UAVObstacleAvoidanceEnv.obstacle_ahead_region); NaNs when there is none. Default camera only:
+# a chase camera's info has no such key.
+INFO_OBSTACLE_AHEAD = "obstacle_ahead"
 INFO_KEYS = (
     INFO_FLIGHT_DISTANCE,
     INFO_SUCCESS,
@@ -48,6 +53,7 @@ INFO_KEYS = (
     "distance_to_finish",
     "layout_index",
     "steps",
+    INFO_OBSTACLE_AHEAD,
 )
 HIT_OBSTACLE = "obstacle"
 HIT_WALL = "wall"

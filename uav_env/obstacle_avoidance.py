@@ -349,7 +349,7 @@ class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
     def _info(self) -> dict[str, Any]:
         f = self._flight
         assert f is not None
-        return {
+        info = {
             "flight_distance": float(f.flight_distance),
             "is_success": bool(f.finished),
             "collision": bool(f.collided),
@@ -359,6 +359,12 @@ class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
             "layout_index": self.layout_index,
             "steps": f.t,
         }
+        if self.camera_settings == (0.0, 0.0, 0.0):  # the geometry models the default camera only
+            # The returned frame's obstacle_ahead_region, NaNs when a forward flight meets none: a training-time
+            # target for where to look (AGDQN's placement_target_coef), never an input of the policy.
+            region = self.obstacle_ahead_region()
+            info["obstacle_ahead"] = np.array(region if region is not None else (np.nan,) * 4, dtype=np.float32)
+        return info
 
     def render(self) -> np.ndarray | None:
         """The current camera view (without camera noise) when ``render_mode="rgb_array"``."""

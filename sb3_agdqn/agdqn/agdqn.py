@@ -30,7 +30,14 @@ from sb3_agdqn.common.policies import RecurrentQPolicy, state_to_numpy
 from sb3_agdqn.common.sequence_buffer import PrioritizedSequenceReplayBuffer, SequenceReplayBuffer
 from sb3_agdqn.common.targets import n_step_targets, take_actions, take_steps
 from sb3_agdqn.common.type_aliases import RecurrentState, SequenceSamples
-from sb3_agdqn.nets.agdqn.placement import check_non_negative, placement_reinforce_loss, take_placement_log_probs
+from sb3_agdqn.common.uav import INFO_OBSTACLE_AHEAD
+from sb3_agdqn.nets.agdqn.placement import (
+    check_non_negative,
+    placement_reinforce_loss,
+    placement_target_loss,
+    take_placement_log_probs,
+    take_placement_maps,
+)
 from sb3_agdqn.nets.core import RecurrentQNetwork
 
 SelfAGDQN = TypeVar("SelfAGDQN", bound="AGDQN")
@@ -122,6 +129,12 @@ class AGDQN(DQN):
     :param placement_loss_coef: AG-DQN only (issue 16): weight of the placement's REINFORCE loss
         (:mod:`sb3_agdqn.nets.agdqn.placement`), which a policy with ``glimpse_kwargs=dict(placement_noise=sigma)``,
         sigma > 0, trains with; the step's TD loss is its negative reward. Without placement noise it does nothing
+    :param placement_target_coef: AG-DQN with the remedy "saliency" only (issue 16; not in the paper): weight of a
+        supervised target for one glimpse's placement map (the glimpse starting nearest the image centre), the
+        env's ``info["obstacle_ahead"]`` region of each frame (:func:`~sb3_agdqn.nets.agdqn.placement.
+        placement_target_loss`); the buffer keeps that info per step. Privileged information used in training only:
+        acting never reads it. 0 (the default) turns it off; the env must report the key (the UAV env does for its
+        default camera)
 
     The other arguments are those of :class:`stable_baselines3.DQN` (``buffer_size`` counts steps; the
     paper's Table 1 uses 32,768, gamma 0.999, batch 32 sequences, Adam with AMSGrad
@@ -163,6 +176,7 @@ class AGDQN(DQN):
         exploration_decay_rate: float = 5e-4,
         glimpse_diagnostics: bool = False,
         placement_loss_coef: float = 1.0,
+        placement_target_coef: float = 0.0,
         max_grad_norm: float = 10,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -234,6 +248,8 @@ class AGDQN(DQN):
         self.glimpse_diagnostics = glimpse_diagnostics
         self.placement_loss_coef = check_non_negative("placement_loss_coef", placement_loss_coef)
         self._placement_losses: list[th.Tensor] = []  # this train() call's, for the logger
+        self.placement_target_coef = check_non_negative("placement_target_coef", placement_target_coef)
+        self._placement_target_stats: list[tuple[th.Tensor, th.Tensor]] = []  # (loss, mass on the region)
         if self._builds_glimpse_policy():
             self.policy_kwargs = pin_remedies(self.policy_kwargs)  # the zip then names the network it holds
         # Recurrent state of the collecting policy, one row per env, and the state it acted from.
@@ -273,6 +289,17 @@ class AGDQN(DQN):
         elif self.prioritized_replay and not issubclass(buffer_class, PrioritizedSequenceReplayBuffer):
             raise ValueError("`prioritized_replay=True` needs a PrioritizedSequenceReplayBuffer `replay_buffer_class`")
         stores_state = self.policy.is_recurrent and self.start_state == "stored"
+        target_kwargs = {}
+        if getattr(self, "placement_target_coef", 0.0) > 0:
+            encoder = getattr(self.policy.q_net, "encoder", None)
+            try:
+                encoder.placement_bin_centres()  # type: ignore[union-attr]
+            except (AttributeError, ValueError):
+                raise ValueError(
+                    "`placement_target_coef` > 0 needs the AG-DQN policy with the remedy 'saliency' (placement maps "
+                    "to supervise); use 0 for other policies"
+                ) from None
+            target_kwargs = dict(observation_info_key=INFO_OBSTACLE_AHEAD, observation_info_shape=(4,))
         return buffer_class(
             self.buffer_size,
             self.observation_space,
@@ -282,6 +309,7 @@ class AGDQN(DQN):
             sequence_length=cast(int, self.sequence_length),  # set by _setup_model
             burn_in=self.burn_in,
             state_shapes=self.policy.state_shapes if stores_state else (),
+            **target_kwargs,
             **self.replay_buffer_kwargs,
         )
 
@@ -447,7 +475,7 @@ class AGDQN(DQN):
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         losses = []
-        self._placement_losses = []
+        self._placement_losses, self._placement_target_stats = [], []
         if self.replay_buffer.n_valid_starts() == 0:
             return  # no step has its next observation yet (possible with learning_starts=0)
         encoder = self._glimpse_encoder() if getattr(self, "glimpse_diagnostics", False) else None
@@ -472,6 +500,10 @@ class AGDQN(DQN):
         self.logger.record("train/loss", float(th.stack(losses).double().mean()) if losses else float("nan"))
         if self._placement_losses:
             self.logger.record("glimpse/placement_loss", float(th.stack(self._placement_losses).double().mean()))
+        if self._placement_target_stats:
+            target_losses, masses = (th.stack(values).double() for values in zip(*self._placement_target_stats))
+            self.logger.record("glimpse/target_loss", float(target_losses.mean()))
+            self.logger.record("glimpse/target_mass", float(masses.nanmean()))
         coverage = getattr(self.policy, "coverage", None)
         if coverage is not None:
             self.logger.record("train/glimpse_coverage", coverage)
@@ -511,9 +543,18 @@ class AGDQN(DQN):
         # picks the Double DQN bootstrap action, so that step runs without a graph (same values).
         # The actions reach only a core that reads the previous action (R2D2's input); the last step's is the
         # state's entry for the bootstrap step.
-        take_placement_log_probs(self.q_net.encoder)  # drop placements sampled outside a loss (a user's forward)
-        online_out, online_end = self.q_net.unroll_frames(frames[:, :steps], online_state, actions)
-        placement_log_probs = take_placement_log_probs(self.q_net.encoder)
+        encoder = self.q_net.encoder
+        take_placement_log_probs(encoder)  # drop placements sampled outside a loss (a user's forward)
+        targets_placement = getattr(self, "placement_target_coef", 0.0) > 0
+        if targets_placement:
+            take_placement_maps(encoder)
+            encoder.record_placement_maps = True
+        try:
+            online_out, online_end = self.q_net.unroll_frames(frames[:, :steps], online_state, actions)
+        finally:
+            if targets_placement:
+                encoder.record_placement_maps = False
+        placement_log_probs = take_placement_log_probs(encoder)
         with th.no_grad():
             returns, bootstrap_index, bootstrap_discount = n_step_targets(
                 rewards, terminated, mask, self.gamma, self.n_steps
@@ -558,7 +599,24 @@ class AGDQN(DQN):
             placement_loss = placement_reinforce_loss(placement_log_probs, per_step.detach(), baseline, mask)
             self._placement_losses.append(placement_loss.detach())
             loss = loss + self.placement_loss_coef * placement_loss
+        if targets_placement:
+            loss = loss + self.placement_target_coef * self._placement_target_loss(data, take_placement_maps(encoder))
         return loss, abs_td_errors, mask
+
+    def _placement_target_loss(self, data: SequenceSamples, maps: th.Tensor | None) -> th.Tensor:
+        """The supervised placement loss of the trained steps (``placement_target_coef``); logs it and the mass."""
+        if data.observation_infos is None:
+            raise ValueError(
+                f"`placement_target_coef` > 0 needs a replay buffer that keeps info[{INFO_OBSTACLE_AHEAD!r}] "
+                "(observation_info_key): a custom `replay_buffer_class` must accept it"
+            )
+        assert maps is not None, "the online pass recorded no placement maps"
+        steps = maps.shape[1]
+        regions = data.observation_infos[:, self.burn_in:self.burn_in + steps].float()
+        centres_x, centres_y = self.q_net.encoder.placement_bin_centres()
+        loss, mass = placement_target_loss(maps, regions, data.mask[:, self.burn_in:].float(), centres_x, centres_y)
+        self._placement_target_stats.append((loss.detach(), mass))
+        return loss
 
     def _step_losses(self, taken: th.Tensor, target: th.Tensor) -> th.Tensor:
         """``(B, L)`` loss per trained step: Huber on Q-values, or the cross-entropy of projected distributions."""
@@ -568,7 +626,8 @@ class AGDQN(DQN):
 
     # ----------------------------------------------------------- checkpoints
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_collection_state", "_state_before_action", "_placement_losses"]
+        return [*super()._excluded_save_params(), "_collection_state", "_state_before_action", "_placement_losses",
+                "_placement_target_stats"]
 
     @staticmethod
     def minimal_buffer_size(path: str | pathlib.Path) -> int:

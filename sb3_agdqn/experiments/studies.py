@@ -187,6 +187,11 @@ STUDIES: dict[str, list[StudyEntry]] = {
         # gets a REINFORCE signal of its own, sampled 0.2 (6.4 px at 64 px) around the emitted centres.
         _remedy("saliency_reinforce_centre", "AG-DQN, saliency placement with REINFORCE (noise 0.2), centre layout",
                 remedies=["saliency", "centre"], glimpse_kwargs={"placement_noise": 0.2}),
+        # REINFORCE's advantage was mostly noise (round 5): the env's geometry tells one glimpse where the obstacle
+        # ahead is in each training frame instead (privileged, training only; acting reads the frame alone).
+        StudyEntry("saliency_target_centre", "AG-DQN, saliency placement taught the obstacle ahead, centre layout",
+                   "agdqn", overrides={"glimpse_diagnostics": True, "placement_target_coef": 1.0,
+                                       "policy_kwargs": {"remedies": ["saliency", "centre"]}}),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),

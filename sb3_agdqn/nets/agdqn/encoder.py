@@ -31,6 +31,11 @@ Remedies of issue 16 (``remedies=(...)``; the default ``()`` is the paper's netw
 glimpses are cut at ``L_t + sigma * eps`` and the log-density of the offsets is kept for a REINFORCE loss
 (:mod:`sb3_agdqn.nets.agdqn.placement`, taken by :meth:`GlimpseNetworkEncoder.take_placement_log_probs`). Acting,
 evaluation and the target network use ``L_t`` itself.
+
+``record_placement_maps = True`` (set by ``AGDQN(placement_target_coef > 0)`` around its online pass; remedy
+"saliency" only): the training forward passes with gradient keep the placement map of the glimpse that starts
+nearest the image centre (:attr:`GlimpseNetworkEncoder.targeted_glimpse`), for a supervised target of where to
+look (:func:`~sb3_agdqn.nets.agdqn.placement.placement_target_loss`).
 """
 
 import math
@@ -241,6 +246,8 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         self.detach_locations = "detach" in remedies
         self.placement_noise = placement_noise
         self._placement_log_probs: list[th.Tensor] = []
+        self.record_placement_maps = False
+        self._placement_maps: list[th.Tensor] = []
         if gist_to_gating and "gist" not in remedies:
             raise ValueError("`gist_to_gating=True` needs the remedy 'gist' in `remedies`")
         self.gist = GistNetwork(n_channels, (height, width), gist_size, gist_dim) if "gist" in remedies else None
@@ -295,6 +302,8 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
             extent, layout = (1.0, 1.0), initial_locations(n_glimpses, (height, width))
         self.extent = (float(extent[0]), float(extent[1]))
         self.register_buffer("init_locations", layout.float())
+        # The glimpse a placement target steers: the one starting nearest the centre (the centred layout's (0, 0)).
+        self.targeted_glimpse = int(self.init_locations.norm(dim=1).argmin())
         self.second_lstm = nn.LSTMCell(hidden_dim, second_lstm_size) if use_second_lstm else None
         self.second_lstm_size = second_lstm_size
         memory_size = second_lstm_size if use_second_lstm else hidden_dim
@@ -335,7 +344,8 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
     ) -> tuple[th.Tensor, EncoderDiagnostics]:
         assert state is not None, "the Attention Mechanism needs LSTM1's previous hidden state"
         if self.emits_for_current_frame:
-            locations = self._current_locations(encoded, state)
+            record = self.record_placement_maps and self.training and th.is_grad_enabled()
+            locations = self._current_locations(encoded, state, record=record)
         else:
             locations = state_field(state, "locations")
         if self.placement_noise > 0 and self.training and th.is_grad_enabled():
@@ -385,14 +395,32 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         log_probs, self._placement_log_probs = self._placement_log_probs, []
         return th.stack(log_probs, dim=1) if log_probs else None
 
-    def _current_locations(self, encoded: th.Tensor, state: RecurrentState) -> th.Tensor:
+    def take_placement_maps(self) -> th.Tensor | None:
+        """
+        ``(B, T, s, s)`` placement probabilities of :attr:`targeted_glimpse` recorded since the last call, one per
+        step in order (``None`` if none was), then forget them.
+        """
+        maps, self._placement_maps = self._placement_maps, []
+        return th.stack(maps, dim=1) if maps else None
+
+    def placement_bin_centres(self) -> tuple[th.Tensor, th.Tensor]:
+        """``(x, y)`` centres of the placement maps' columns and rows (remedy "saliency" only)."""
+        if not isinstance(self.emission, SaliencyEmission):
+            raise ValueError("placement maps exist with the remedy 'saliency' only")
+        return self.emission.centres_x, self.emission.centres_y
+
+    def _current_locations(self, encoded: th.Tensor, state: RecurrentState, record: bool = False) -> th.Tensor:
         """
         L_t for the frame it is cut from: ``Saliency(frame_t, h2_{t-1})`` (remedy "saliency"; ``h1_{t-1}`` without
-        the second LSTM), or ``Emission([h2_{t-1}, Gist(frame_t)])`` (``gist_timing="current"``).
+        the second LSTM), or ``Emission([h2_{t-1}, Gist(frame_t)])`` (``gist_timing="current"``). ``record`` keeps
+        the targeted glimpse's placement map (saliency only) for :meth:`take_placement_maps`.
         """
         if isinstance(self.emission, SaliencyEmission):
             memory = state_field(state, "h" if self.second_lstm is None else "h2")
-            return self.emission(encoded, memory)
+            probs = self.emission.maps(encoded, memory)
+            if record:
+                self._placement_maps.append(probs[:, self.targeted_glimpse])
+            return self.emission.locate(probs)
         assert self.gist is not None
         return self.emission(th.cat([state_field(state, "h2"), self.gist(encoded)], dim=-1))
 

@@ -74,3 +74,61 @@ def take_placement_log_probs(encoder: object) -> th.Tensor | None:
     """
     take = getattr(encoder, "take_placement_log_probs", None)
     return take() if take is not None else None
+
+
+# --- a supervised target for the placement (privileged: from the env's geometry, in training only) ---------------
+
+def region_bins(regions: th.Tensor, centres_x: th.Tensor, centres_y: th.Tensor) -> th.Tensor:
+    """
+    ``(N, s_y, s_x)`` bool: the bins of a placement map whose cell overlaps each region.
+
+    :param regions: ``(N, 4)`` finite ``(u0, v0, u1, v1)`` in image coordinates; clamped to the bins' span first, so a
+        region beyond it (the centre layout's extent stops short of the edges) targets the nearest bins
+    :param centres_x: ``(s_x,)`` equally spaced bin centres (columns), as ``saliency.bin_centres`` gives
+    :param centres_y: ``(s_y,)`` the same for the rows
+    """
+
+    def overlap(low: th.Tensor, high: th.Tensor, centres: th.Tensor) -> th.Tensor:
+        half = (centres[1] - centres[0]) / 2 if len(centres) > 1 else centres.new_tensor(1.0)
+        edge = centres[-1] + half
+        low, high = low.clamp(-edge, edge).unsqueeze(-1), high.clamp(-edge, edge).unsqueeze(-1)
+        return (centres + half >= low) & (centres - half <= high)  # (N, s)
+
+    columns = overlap(regions[:, 0], regions[:, 2], centres_x)
+    rows = overlap(regions[:, 1], regions[:, 3], centres_y)
+    return rows.unsqueeze(-1) & columns.unsqueeze(-2)
+
+
+def placement_target_loss(
+    maps: th.Tensor, regions: th.Tensor, mask: th.Tensor, centres_x: th.Tensor, centres_y: th.Tensor
+) -> tuple[th.Tensor, th.Tensor]:
+    """
+    Negative log of the placement probability a glimpse's map puts on the target region, over the steps with one.
+
+    The UAV env knows where the obstacle a forward flight would hit appears in the frame (``info["obstacle_ahead"]``).
+    With it as a target, one glimpse learns to look at that obstacle from the frame alone; acting never reads the
+    target. Not in the paper: a privileged auxiliary task, like the depth targets of Mirowski et al. (2017).
+
+    :param maps: ``(B, T, s_y, s_x)`` placement probabilities (each step's sum to 1), with gradient
+    :param regions: ``(B, T, 4)`` target regions; rows with a NaN have no target
+    :param mask: ``(B, T)`` 1 for trained steps
+    :param centres_x: ``(s_x,)`` the maps' column centres
+    :param centres_y: ``(s_y,)`` the maps' row centres
+    :return: the mean loss over steps with a target (0, with gradient, if none has one) and, without gradient, the
+        mean probability on the region there (NaN if none)
+    """
+    if maps.dim() != 4 or regions.shape != (*maps.shape[:2], 4) or mask.shape != maps.shape[:2]:
+        raise ValueError(f"maps (B, T, s, s), regions (B, T, 4) and mask (B, T) disagree: {tuple(maps.shape)}, "
+                         f"{tuple(regions.shape)}, {tuple(mask.shape)}")
+    valid = (mask > 0) & th.isfinite(regions).all(dim=-1)
+    if not bool(valid.any()):
+        return maps.sum() * 0.0, maps.new_tensor(float("nan"))
+    inside = region_bins(regions[valid], centres_x, centres_y)
+    mass = (maps[valid] * inside).sum(dim=(1, 2))
+    return -mass.clamp(min=1e-8).log().mean(), mass.detach().mean()
+
+
+def take_placement_maps(encoder: object) -> th.Tensor | None:
+    """The targeted glimpse's ``(B, T, s, s)`` maps an encoder recorded since the last call, or ``None``."""
+    take = getattr(encoder, "take_placement_maps", None)
+    return take() if take is not None else None

@@ -119,7 +119,10 @@ class SaliencyEmission(nn.Module):
         :param condition: ``(B, condition_dim)`` recurrent condition, if the module has one.
         :return: ``(B, K, 2)`` locations ``(x, y)`` in ``[-extent, extent]``.
         """
-        probs = self.maps(frames, condition)
+        return self.locate(self.maps(frames, condition))
+
+    def locate(self, probs: th.Tensor) -> th.Tensor:
+        """``(B, K, 2)`` expected positions ``(x, y)`` of ``(B, K, s, s)`` placement probabilities (:meth:`maps`)."""
         x = (probs.sum(dim=2) * self.centres_x).sum(dim=-1)  # marginal over rows, then E[x]
         y = (probs.sum(dim=3) * self.centres_y).sum(dim=-1)
         return th.stack([x, y], dim=-1)
