@@ -89,3 +89,31 @@ def test_glimpse_usage_callback_logs_during_learn() -> None:
     assert "glimpse/spread_px" in model.logger.name_to_value
     with pytest.raises(ValueError, match="must be >= 1"):
         GlimpseUsageCallback(eval_freq=0)
+
+
+def test_info_reports_the_region_of_the_frame_it_comes_with() -> None:
+    env = gym.make(SMALL, n_obstacles=4)
+    _, info = env.reset(seed=3)
+    seen_none = seen_region = False
+    for _ in range(60):
+        region = env.unwrapped.obstacle_ahead_region()
+        value = info["obstacle_ahead"]
+        assert value.dtype == np.float32 and value.shape == (4,)
+        if region is None:
+            assert np.isnan(value).all()
+            seen_none = True
+        else:
+            np.testing.assert_allclose(value, region, rtol=1e-6)
+            seen_region = True
+        _, _, terminated, truncated, info = env.step(env.action_space.sample())
+        if terminated or truncated:
+            _, info = env.reset()
+    assert seen_region and seen_none
+    env.close()
+
+
+def test_a_chase_camera_reports_no_region() -> None:
+    env = gym.make(SMALL, camera_height=1.0)
+    _, info = env.reset(seed=0)
+    assert "obstacle_ahead" not in info
+    env.close()

@@ -2,14 +2,23 @@
 
 import math
 
+import gymnasium as gym
 import pytest
 import torch as th
 from helpers import make_image_env
 from stable_baselines3.common.logger import configure
 from test_remedies import FAST, make_policy, random_obs, small_kwargs
 
+import uav_env  # noqa: F401  (registers the ids)
 from sb3_agdqn import AGDQN
-from sb3_agdqn.nets.agdqn.placement import placement_reinforce_loss, take_placement_log_probs
+from sb3_agdqn.nets.agdqn.placement import (
+    placement_reinforce_loss,
+    placement_target_loss,
+    region_bins,
+    take_placement_log_probs,
+    take_placement_maps,
+)
+from sb3_agdqn.nets.agdqn.saliency import bin_centres
 
 SIGMA = 0.2
 DEFAULT = ("saliency", "centre")
@@ -182,3 +191,101 @@ def test_the_baseline_is_the_same_steps_without_noise(monkeypatch) -> None:
     loss_plain, _, _ = model._sequence_loss(data)
     mask = data.mask[:, model.burn_in:].float()
     th.testing.assert_close(loss_plain, (seen["baseline"] * mask).sum() / mask.sum())
+
+
+# --------------------------------------------------------------------- the supervised placement target
+
+
+def test_region_bins_mark_the_overlapping_cells_and_clamp_to_the_bins_span() -> None:
+    centres = bin_centres(4, 1.0)  # cells [-1, -0.5], [-0.5, 0], [0, 0.5], [0.5, 1]
+    inside = region_bins(th.tensor([[-0.6, 0.1, -0.4, 0.2], [0.01, -0.01, 0.02, 0.01]]), centres, centres)
+    assert inside[0].nonzero().tolist() == [[2, 0], [2, 1]]  # row (y) 2, columns (x) 0 and 1
+    assert inside[1].nonzero().tolist() == [[1, 2], [2, 2]], "a region smaller than a cell still hits a cell"
+    narrow = bin_centres(4, 0.5)  # the centre layout's extent: bins span [-0.5, 0.5]
+    edge = region_bins(th.tensor([[0.8, -0.1, 0.9, -0.05]]), narrow, narrow)[0]
+    assert edge.nonzero().tolist() == [[1, 3]], "a region past the extent targets the nearest cells"
+
+
+def test_the_target_loss_is_the_log_mass_on_the_region_over_steps_with_one() -> None:
+    centres = bin_centres(4, 1.0)
+    maps = th.full((2, 3, 4, 4), 1 / 16, requires_grad=True)
+    nan = float("nan")
+    regions = th.tensor([[[-1.0, -1.0, -0.1, -0.1], [nan] * 4, [-1.0, -1.0, 1.0, 1.0]],
+                         [[0.1, 0.1, 0.9, 0.9], [0.1, 0.1, 0.9, 0.9], [nan] * 4]])
+    mask = th.tensor([[1.0, 1.0, 1.0], [1.0, 0.0, 1.0]])  # padding and NaN regions have no target
+    loss, mass = placement_target_loss(maps, regions, mask, centres, centres)
+    # Three steps count: 4 of 16 cells, all 16, 4 of 16.
+    assert float(loss.detach()) == pytest.approx(-(2 * math.log(0.25) + math.log(1.0)) / 3)
+    th.testing.assert_close(mass, th.tensor(0.5))
+    loss.backward()
+    assert maps.grad is not None
+    assert float(maps.grad[0, 1].abs().max()) == 0.0 and float(maps.grad[1, 1].abs().max()) == 0.0
+
+
+def test_without_any_target_the_loss_is_zero_and_keeps_the_graph() -> None:
+    maps = th.full((1, 2, 4, 4), 1 / 16, requires_grad=True)
+    centres = bin_centres(4, 1.0)
+    loss, mass = placement_target_loss(maps, th.full((1, 2, 4), float("nan")), th.ones(1, 2), centres, centres)
+    loss.backward()
+    assert float(loss) == 0.0 and math.isnan(float(mass))
+    with pytest.raises(ValueError, match="disagree"):
+        placement_target_loss(maps, th.zeros(1, 3, 4), th.ones(1, 2), centres, centres)
+
+
+def make_uav_model(coef: float = 1.0, remedies: tuple[str, ...] = DEFAULT, **kwargs: object) -> AGDQN:
+    env = gym.make("UAVObstacleAvoidanceSmall-v0", image_size=32, n_obstacles=4, fov=120)
+    policy_kwargs = {**small_kwargs(remedies), "n_glimpses": 4, "glimpse_size": 8}
+    return AGDQN("AGDQNPolicy", env, policy_kwargs=policy_kwargs, sequence_length=4, burn_in=1, seed=0,
+                 placement_target_coef=coef, **{**FAST, **kwargs})  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("prioritized", [False, True], ids=["uniform", "prioritized"])
+def test_the_placement_target_trains_the_centre_glimpses_map_and_is_logged(tmp_path, prioritized: bool) -> None:
+    model = make_uav_model(prioritized_replay=prioritized)
+    encoder = model.q_net.encoder
+    assert encoder.targeted_glimpse == int(encoder.init_locations.norm(dim=1).argmin())
+    assert float(encoder.init_locations[encoder.targeted_glimpse].abs().max()) == 0.0  # the centre layout's (0, 0)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(80)
+    logged = model.logger.name_to_value
+    assert math.isfinite(logged["glimpse/target_loss"]) and 0 < logged["glimpse/target_mass"] <= 1
+    data = model.replay_buffer.sample(8)
+    assert data.observation_infos is not None and bool(th.isfinite(data.observation_infos).any())
+    model.policy.set_training_mode(True)
+    with_target, _, _ = model._sequence_loss(data)
+    target_loss = model._placement_target_stats[-1][0]
+    model.placement_target_coef = 0.0
+    without, _, _ = model._sequence_loss(data)
+    th.testing.assert_close(with_target.detach(), without.detach() + target_loss)
+    assert take_placement_maps(encoder) is None and not encoder.record_placement_maps  # nothing left behind
+    model.save(tmp_path / "model.zip")
+    assert AGDQN.load(tmp_path / "model.zip").placement_target_coef == 0.0
+
+
+def test_the_target_moves_the_placement_towards_the_region() -> None:
+    model = make_uav_model(learning_rate=3e-3)
+    model.learn(60)
+    data = model.replay_buffer.sample(16)
+    model.policy.set_training_mode(True)
+    masses = []
+    for _ in range(15):  # the training loss (TD + target) on one batch
+        loss, _, _ = model._sequence_loss(data)
+        masses.append(float(model._placement_target_stats[-1][1]))
+        model.policy.optimizer.zero_grad()
+        loss.backward()
+        model.policy.optimizer.step()
+    assert masses[-1] > masses[0] + 0.05, masses
+
+
+def test_the_placement_target_needs_saliency_maps_and_a_reporting_env() -> None:
+    with pytest.raises(ValueError, match="needs the AG-DQN policy with the remedy 'saliency'"):
+        make_uav_model(remedies=("centre",))
+    with pytest.raises(ValueError, match="`placement_target_coef` > 0 needs the AG-DQN policy"):
+        AGDQN("DRQNPolicy", make_image_env(), placement_target_coef=1.0, **FAST)
+    with pytest.raises(ValueError, match="`placement_target_coef` must be a number >= 0"):
+        make_uav_model(coef=-1.0)
+    chase = gym.make("UAVObstacleAvoidanceSmall-v0", image_size=32, camera_height=1.0)
+    model = AGDQN("AGDQNPolicy", chase, policy_kwargs={**small_kwargs(DEFAULT), "n_glimpses": 4, "glimpse_size": 8},
+                  placement_target_coef=1.0, **FAST)
+    with pytest.raises(ValueError, match=r"info\['obstacle_ahead'\].*no such key"):
+        model.learn(10)
