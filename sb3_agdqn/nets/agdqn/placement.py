@@ -1,5 +1,6 @@
 """
-A learning signal of its own for the glimpse placement (issue 16; RAM's REINFORCE, not in the paper).
+Learning signals of their own for the glimpse placement (issue 16; neither is in the paper): RAM's REINFORCE on the
+step's TD loss, and a supervised target from the env's geometry (:func:`placement_target_loss`, at the end).
 
 The Q-loss reaches a glimpse location only through bilinear sampling: the image gradient in a 1-px
 neighbourhood. Measured over 20k steps, the saliency maps' learned gains never left their initial value, and the
