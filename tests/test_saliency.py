@@ -5,6 +5,7 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from helpers import make_image_env, policy_kwargs_for
+from stable_baselines3.common.logger import configure
 from test_remedies import FAST, IMAGE, K, image_space, make_policy, random_obs, small_kwargs
 
 from sb3_agdqn import AGDQN, AGDQNPolicy
@@ -111,7 +112,10 @@ def test_the_saliency_runs_once_per_step_and_the_state_keeps_what_was_cut(second
 def test_learn_save_load_and_predict_agree(tmp_path) -> None:
     model = AGDQN("AGDQNPolicy", make_image_env(IMAGE), policy_kwargs=small_kwargs(("saliency", "centre")), seed=0,
                   glimpse_diagnostics=True, **FAST)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
     model.learn(40)
+    gain = float(model.q_net.encoder.emission.gain.detach().abs().mean())
+    assert model.logger.name_to_value["glimpse/saliency_gain"] == pytest.approx(gain)
     model.save(tmp_path / "model.zip")
     loaded = AGDQN.load(tmp_path / "model.zip")
     obs = random_obs(1, 3, seed=1).numpy()

@@ -512,6 +512,9 @@ class AGDQN(DQN):
             for key, value in encoder.gradient_diagnostics().items():
                 # Root mean square over this call's gradient steps of each step's norm, before clipping.
                 self.logger.record(f"glimpse/{key}", value / math.sqrt(max(1, gradient_steps)))
+            gain = getattr(encoder.emission, "gain", None)  # the saliency maps' learned weight of the frame
+            if gain is not None:
+                self.logger.record("glimpse/saliency_gain", float(gain.detach().abs().mean()))
 
     def _start_state(self, data: SequenceSamples) -> RecurrentState:
         batch = data.actions.shape[0]
