@@ -192,6 +192,12 @@ STUDIES: dict[str, list[StudyEntry]] = {
         StudyEntry("saliency_target_centre", "AG-DQN, saliency placement taught the obstacle ahead, centre layout",
                    "agdqn", overrides={"glimpse_diagnostics": True, "placement_target_coef": 1.0,
                                        "policy_kwargs": {"remedies": ["saliency", "centre"]}}),
+        # With that target the map concentrates on the horizon at the centre but follows the obstacle little in 5,000
+        # updates (docs/results/remedies, "Round 6"): the saliency module learns at 10x the rate.
+        StudyEntry("saliency_target_lr_centre", "AG-DQN, placement taught the obstacle ahead, saliency lr x10",
+                   "agdqn", overrides={"glimpse_diagnostics": True, "placement_target_coef": 1.0,
+                                       "policy_kwargs": {"remedies": ["saliency", "centre"],
+                                                         "emission_lr_multiplier": EMISSION_LR_MULTIPLIER}}),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
