@@ -5,7 +5,8 @@ much could a glimpse that does move at all? Per run, over greedy episodes on uns
 - *mass*: the mean probability its placement map puts on the bins of the ``info["obstacle_ahead"]`` region (the
   target of ``AGDQN(placement_target_coef)``), over the steps with an obstacle ahead;
 - *corr*: the correlation of its x position with the region's centre;
-- *x spread*: the std of its x position across episodes at the same step (pixels, mean over steps).
+- *x spread*: the std of its x position across episodes at the same step (pixels, mean over steps);
+- *entropy*: of its placement map, with the run's own memory (``saliency_probe.py`` sets the memory to zero).
 
 Then, for the same episodes, the std of the region's own centre across episodes at the same step: what a glimpse
 that tracked the obstacle ahead exactly would show, in x and as the issue's spread (the mean over both axes).
@@ -31,8 +32,8 @@ from sb3_agdqn import AGDQN  # noqa: E402
 from sb3_agdqn.nets.agdqn.placement import region_bins  # noqa: E402
 
 
-def fly(model: AGDQN, env: gym.Env, seed: int) -> list[tuple[float, np.ndarray, float]]:
-    """Per step of one greedy episode: (targeted glimpse's x, the region, the map's mass on it)."""
+def fly(model: AGDQN, env: gym.Env, seed: int) -> list[tuple[float, np.ndarray, float, float]]:
+    """Per step of one greedy episode: (targeted glimpse's x, the region, the map's mass on it, its entropy)."""
     q_net, encoder = model.q_net, model.q_net.encoder
     centres_x, centres_y = encoder.placement_bin_centres()
     obs, info = env.reset(seed=seed)
@@ -49,7 +50,8 @@ def fly(model: AGDQN, env: gym.Env, seed: int) -> list[tuple[float, np.ndarray, 
         mass = float("nan")
         if np.isfinite(region).all():
             mass = float((probs * region_bins(th.as_tensor(region)[None], centres_x, centres_y)[0]).sum())
-        steps.append((x, region, mass))
+        entropy = float(-(probs * probs.clamp_min(1e-12).log()).sum())
+        steps.append((x, region, mass, entropy))
         action = int(q_net.q_values(out[:, 0]).argmax(dim=1))
         obs, _, terminated, truncated, info = env.step(action)
         done = terminated or truncated
@@ -67,18 +69,19 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=100)
     args = parser.parse_args()
     th.set_num_threads(1)
-    print("| run | mass on the region | corr(x, region centre) | x spread (px) | the region's x spread (px) | "
-          "the region's spread, both axes (px) |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+    print("| run | mass on the region | corr(x, region centre) | x spread (px) | entropy (nats) | "
+          "the region's x spread (px) | the region's spread, both axes (px) |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     for run in args.runs:
         spec = json.loads((run / "spec.json").read_text())
         model = AGDQN.load(run / "model.zip", device="cpu")
         env = gym.make(spec["env_id"], **{**spec["env_kwargs"], "layout_split": "eval"})
         half_width = spec_width(env) / 2
-        xs, regions_x, masses, pairs = {}, {}, [], []
+        xs, regions_x, masses, pairs, entropies = {}, {}, [], [], []
         for episode in range(args.episodes):
-            for t, (x, region, mass) in enumerate(fly(model, env, episode)):
+            for t, (x, region, mass, entropy) in enumerate(fly(model, env, episode)):
                 xs.setdefault(t, []).append(x)
+                entropies.append(entropy)
                 if np.isfinite(region).all():
                     centre = (region[0] + region[2]) / 2
                     regions_x.setdefault(t, []).append(centre)
@@ -88,7 +91,7 @@ def main() -> None:
         corr = float(np.corrcoef(pairs_array[:, 0], pairs_array[:, 1])[0, 1])
         region_x = per_step_std(regions_x, half_width)  # the region's vertical centre is the horizon: std 0
         print(f"| {run} | {np.mean(masses):.2f} | {corr:.2f} | {per_step_std(xs, half_width):.1f} | "
-              f"{region_x:.1f} | {region_x / 2:.1f} |")
+              f"{np.mean(entropies):.2f} | {region_x:.1f} | {region_x / 2:.1f} |")
         env.close()
 
 
