@@ -18,7 +18,7 @@ from sb3_agdqn.nets.agdqn.placement import (
     take_placement_log_probs,
     take_placement_maps,
 )
-from sb3_agdqn.nets.agdqn.saliency import bin_centres
+from sb3_agdqn.nets.agdqn.saliency import bin_centres, spatial_softmax
 
 SIGMA = 0.2
 DEFAULT = ("saliency", "centre")
@@ -232,9 +232,11 @@ def test_without_any_target_the_loss_is_zero_and_keeps_the_graph() -> None:
         placement_target_loss(maps, th.zeros(1, 3, 4), th.ones(1, 2), centres, centres)
 
 
-def make_uav_model(coef: float = 1.0, remedies: tuple[str, ...] = DEFAULT, **kwargs: object) -> AGDQN:
+def make_uav_model(coef: float = 1.0, remedies: tuple[str, ...] = DEFAULT, policy_kwargs_extra: dict | None = None,
+                   **kwargs: object) -> AGDQN:
     env = gym.make("UAVObstacleAvoidanceSmall-v0", image_size=32, n_obstacles=4, fov=120)
-    policy_kwargs = {**small_kwargs(remedies), "n_glimpses": 4, "glimpse_size": 8}
+    policy_kwargs = {**small_kwargs(remedies, glimpse_kwargs=policy_kwargs_extra or {}), "n_glimpses": 4,
+                     "glimpse_size": 8}
     return AGDQN("AGDQNPolicy", env, policy_kwargs=policy_kwargs, sequence_length=4, burn_in=1, seed=0,
                  placement_target_coef=coef, **{**FAST, **kwargs})  # type: ignore[arg-type]
 
@@ -289,3 +291,43 @@ def test_the_placement_target_needs_saliency_maps_and_a_reporting_env() -> None:
                   placement_target_coef=1.0, **FAST)
     with pytest.raises(ValueError, match=r"info\['obstacle_ahead'\].*no such key"):
         model.learn(10)
+
+
+def test_the_bottom_up_target_supervises_the_frames_part_of_the_map_alone() -> None:
+    model = make_uav_model(policy_kwargs_extra={"placement_target_bottom_up": True})
+    encoder = model.q_net.encoder
+    model.learn(60)
+    emission = encoder.emission
+    with th.no_grad():
+        emission.top_down.weight.normal_(generator=th.Generator().manual_seed(0))  # the memory counts now
+    data = model.replay_buffer.sample(16)
+    model.policy.set_training_mode(True)
+
+    def grads(coef: float) -> tuple[th.Tensor, th.Tensor]:
+        model.placement_target_coef = coef
+        model.policy.optimizer.zero_grad()
+        model._sequence_loss(data)[0].backward()
+        return emission.top_down.weight.grad.clone(), emission.convs[0].weight.grad.clone()
+
+    (top_down_with, convs_with), (top_down_without, convs_without) = grads(1.0), grads(0.0)
+    assert math.isfinite(float(model._placement_target_stats[-1][1])), "the batch must hold steps with a target"
+    th.testing.assert_close(top_down_with, top_down_without)  # the memory's map gets the Q-loss's gradient only
+    assert not th.allclose(convs_with, convs_without), "the target must reach the frame's convolutions"
+    # The kept map is the softmax of the frame's logits; acting still uses the memory's map.
+    frames = model.q_net.preprocess(data.observations[:, :1])[:, 0]
+    state = model.q_net.initial_state(len(frames))
+    encoder.record_placement_maps = True
+    model.q_net.unroll_frames(frames[:, None], state)
+    encoder.record_placement_maps = False
+    kept = encoder.take_placement_maps()[:, 0]
+    th.testing.assert_close(kept, spatial_softmax(emission.bottom_up_logits(frames))[:, encoder.targeted_glimpse])
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"placement_target_bottom_up": 1}, "must be a bool"),
+    ({"placement_target_bottom_up": True, "remedies": ["centre"]}, "needs the remedy 'saliency'"),
+])
+def test_bad_bottom_up_switches_are_named(kwargs: dict, message: str) -> None:
+    remedies = tuple(kwargs.pop("remedies", DEFAULT))
+    with pytest.raises(ValueError, match=f"`placement_target_bottom_up.*{message}"):
+        make_policy(remedies, glimpse_kwargs=kwargs)

@@ -198,6 +198,11 @@ STUDIES: dict[str, list[StudyEntry]] = {
                    "agdqn", overrides={"glimpse_diagnostics": True, "placement_target_coef": 1.0,
                                        "policy_kwargs": {"remedies": ["saliency", "centre"],
                                                          "emission_lr_multiplier": EMISSION_LR_MULTIPLIER}}),
+        # The whole map met the target through the memory's top-down map (round 6): supervise the frame's part alone.
+        StudyEntry("saliency_target_bottom_up_centre", "AG-DQN, the frame's saliency taught the obstacle ahead",
+                   "agdqn", overrides={"glimpse_diagnostics": True, "placement_target_coef": 1.0,
+                                       "policy_kwargs": {"remedies": ["saliency", "centre"],
+                                                         "glimpse_kwargs": {"placement_target_bottom_up": True}}}),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),

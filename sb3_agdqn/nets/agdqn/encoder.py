@@ -35,7 +35,8 @@ evaluation and the target network use ``L_t`` itself.
 ``record_placement_maps = True`` (set by ``AGDQN(placement_target_coef > 0)`` around its online pass; remedy
 "saliency" only): the training forward passes with gradient keep the placement map of the glimpse that starts
 nearest the image centre (:attr:`GlimpseNetworkEncoder.targeted_glimpse`), for a supervised target of where to
-look (:func:`~sb3_agdqn.nets.agdqn.placement.placement_target_loss`).
+look (:func:`~sb3_agdqn.nets.agdqn.placement.placement_target_loss`); with ``placement_target_bottom_up=True`` the
+kept map is the frame's part alone (without the memory's top-down map).
 """
 
 import math
@@ -52,7 +53,7 @@ from sb3_agdqn.nets.agdqn.extraction import ExtractionNetwork
 from sb3_agdqn.nets.agdqn.gating import GatingMechanism
 from sb3_agdqn.nets.agdqn.gist import GistNetwork
 from sb3_agdqn.nets.agdqn.placement import check_placement_noise
-from sb3_agdqn.nets.agdqn.saliency import SaliencyEmission
+from sb3_agdqn.nets.agdqn.saliency import SaliencyEmission, spatial_softmax
 from sb3_agdqn.nets.agdqn.spatial_transformer import (
     SpatialTransformer,
     centred_initial_locations,
@@ -182,6 +183,9 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
     :param placement_noise: standard deviation (normalised units, the image spans 2) of the offsets added to the
         glimpse locations in training forward passes with gradient, for the placement's REINFORCE loss; 0 (the
         default, and the paper) adds none
+    :param placement_target_bottom_up: remedy "saliency": the placement target (``AGDQN(placement_target_coef)``)
+        supervises the frame's part of the targeted glimpse's map (:meth:`SaliencyEmission.bottom_up_logits`,
+        without the memory's top-down map) instead of the whole map, so that it must be met from the frame itself
     """
 
     uses_hidden = True
@@ -217,6 +221,7 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         saliency_prior_width: float = 0.5,
         saliency_gain: float = 1.0,
         placement_noise: float = 0.0,
+        placement_target_bottom_up: bool = False,
     ) -> None:
         remedies = check_remedies(remedies)
         placement_noise = check_placement_noise(placement_noise)
@@ -247,6 +252,11 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         self.placement_noise = placement_noise
         self._placement_log_probs: list[th.Tensor] = []
         self.record_placement_maps = False
+        if not isinstance(placement_target_bottom_up, bool):
+            raise ValueError(f"`placement_target_bottom_up` must be a bool, got {placement_target_bottom_up!r}")
+        if placement_target_bottom_up and "saliency" not in remedies:
+            raise ValueError("`placement_target_bottom_up=True` needs the remedy 'saliency' in `remedies`")
+        self.placement_target_bottom_up = placement_target_bottom_up
         self._placement_maps: list[th.Tensor] = []
         if gist_to_gating and "gist" not in remedies:
             raise ValueError("`gist_to_gating=True` needs the remedy 'gist' in `remedies`")
@@ -417,9 +427,12 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         """
         if isinstance(self.emission, SaliencyEmission):
             memory = state_field(state, "h" if self.second_lstm is None else "h2")
-            probs = self.emission.maps(encoded, memory)
-            if record:
-                self._placement_maps.append(probs[:, self.targeted_glimpse])
+            if not record:
+                return self.emission.locate(self.emission.maps(encoded, memory))
+            bottom_up = self.emission.bottom_up_logits(encoded)
+            probs = self.emission.maps_from_logits(bottom_up, memory)
+            kept = spatial_softmax(bottom_up) if self.placement_target_bottom_up else probs
+            self._placement_maps.append(kept[:, self.targeted_glimpse])
             return self.emission.locate(probs)
         assert self.gist is not None
         return self.emission(th.cat([state_field(state, "h2"), self.gist(encoded)], dim=-1))

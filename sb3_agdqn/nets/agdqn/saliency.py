@@ -35,6 +35,12 @@ def bin_centres(n_bins: int, extent: float) -> th.Tensor:
     return (2.0 * (th.arange(n_bins, dtype=th.float32) + 0.5) / n_bins - 1.0) * extent
 
 
+def spatial_softmax(logits: th.Tensor) -> th.Tensor:
+    """Softmax over the last two dimensions of ``(B, K, s, s)`` logits."""
+    batch, k, s_y, s_x = logits.shape
+    return th.softmax(logits.reshape(batch, k, s_y * s_x), dim=-1).view(batch, k, s_y, s_x)
+
+
 class SaliencyEmission(nn.Module):
     """
     K glimpse centres for a frame, each the soft-argmax of a map computed from the frame and a condition.
@@ -101,17 +107,24 @@ class SaliencyEmission(nn.Module):
 
     def maps(self, frames: th.Tensor, condition: th.Tensor | None = None) -> th.Tensor:
         """``(B, K, s, s)`` probabilities of each glimpse's placement over the map's bins."""
+        return self.maps_from_logits(self.bottom_up_logits(frames), condition)
+
+    def bottom_up_logits(self, frames: th.Tensor) -> th.Tensor:
+        """``(B, K, s, s)`` the frame's part of the logits, ``gain * z(Conv(pooled)) + prior`` (no memory)."""
         pooled = th.matmul(self.pool_h, th.matmul(frames, self.pool_w.t()))  # (B, C, s, s)
         maps = self.convs(pooled)
         mean = maps.mean(dim=(2, 3), keepdim=True)
         deviation = (maps - mean).pow(2).mean(dim=(2, 3), keepdim=True).add(1e-6).sqrt()
-        logits = self.gain * (maps - mean) / deviation + self.prior
+        return self.gain * (maps - mean) / deviation + self.prior
+
+    def maps_from_logits(self, bottom_up: th.Tensor, condition: th.Tensor | None = None) -> th.Tensor:
+        """:meth:`maps` from :meth:`bottom_up_logits`: the memory's top-down map added, then the spatial softmax."""
+        logits = bottom_up
         if self.top_down is not None:
             if condition is None:
                 raise ValueError("this SaliencyEmission was built with a condition: pass `condition`")
             logits = logits + self.top_down(condition).view_as(logits)
-        batch, k, s, _ = logits.shape
-        return th.softmax(logits.view(batch, k, s * s), dim=-1).view(batch, k, s, s)
+        return spatial_softmax(logits)
 
     def forward(self, frames: th.Tensor, condition: th.Tensor | None = None) -> th.Tensor:
         """
