@@ -289,7 +289,7 @@ class AGDQN(DQN):
         elif self.prioritized_replay and not issubclass(buffer_class, PrioritizedSequenceReplayBuffer):
             raise ValueError("`prioritized_replay=True` needs a PrioritizedSequenceReplayBuffer `replay_buffer_class`")
         stores_state = self.policy.is_recurrent and self.start_state == "stored"
-        target_kwargs = {}
+        target_kwargs: dict[str, Any] = {}
         if getattr(self, "placement_target_coef", 0.0) > 0:
             encoder = getattr(self.policy.q_net, "encoder", None)
             try:
@@ -546,7 +546,7 @@ class AGDQN(DQN):
         # picks the Double DQN bootstrap action, so that step runs without a graph (same values).
         # The actions reach only a core that reads the previous action (R2D2's input); the last step's is the
         # state's entry for the bootstrap step.
-        encoder = self.q_net.encoder
+        encoder: Any = self.q_net.encoder  # the glimpse attributes are AG-DQN's (duck-typed, as the diagnostics)
         take_placement_log_probs(encoder)  # drop placements sampled outside a loss (a user's forward)
         targets_placement = getattr(self, "placement_target_coef", 0.0) > 0
         if targets_placement:
@@ -616,7 +616,8 @@ class AGDQN(DQN):
         assert maps is not None, "the online pass recorded no placement maps"
         steps = maps.shape[1]
         regions = data.observation_infos[:, self.burn_in:self.burn_in + steps].float()
-        centres_x, centres_y = self.q_net.encoder.placement_bin_centres()
+        encoder: Any = self.q_net.encoder
+        centres_x, centres_y = encoder.placement_bin_centres()
         loss, mass = placement_target_loss(maps, regions, data.mask[:, self.burn_in:].float(), centres_x, centres_y)
         self._placement_target_stats.append((loss.detach(), mass))
         return loss

@@ -309,13 +309,13 @@ class SequenceReplayBuffer(BaseBuffer):
 
     def _observation_infos(self, infos: list[dict[str, Any]]) -> np.ndarray:
         key = self.observation_info_key
+        assert key is not None and self.next_observation_infos is not None
         missing = [i for i, info in enumerate(infos) if key not in info]
         if missing:
             raise ValueError(
                 f"the buffer keeps info[{key!r}] per step (observation_info_key), but env {missing[0]}'s info has "
                 f"no such key (the UAV env reports 'obstacle_ahead' for its default camera only)"
             )
-        assert self.next_observation_infos is not None
         shape = self.next_observation_infos.shape[2:]
         values = [np.asarray(info[key], dtype=np.float32) for info in infos]
         bad = [i for i, value in enumerate(values) if value.shape != shape]
