@@ -309,8 +309,7 @@ class AGDQN(DQN):
             sequence_length=cast(int, self.sequence_length),  # set by _setup_model
             burn_in=self.burn_in,
             state_shapes=self.policy.state_shapes if stores_state else (),
-            **target_kwargs,
-            **self.replay_buffer_kwargs,
+            **{**target_kwargs, **self.replay_buffer_kwargs},  # the user's buffer arguments win
         )
 
     @property
