@@ -246,6 +246,24 @@ def test_bad_arguments_give_clear_errors(capsys, tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------- runner
+def test_the_recorded_commit_is_the_one_a_run_started_training_with(tmp_path, monkeypatch):
+    import sb3_agdqn.experiments.runs as runs_module
+
+    checkout = {"commit": "at-start"}
+    monkeypatch.setattr(runs_module, "software_versions", lambda: {"git_commit": checkout["commit"]})
+    load_or_create = runs_module._load_or_create
+
+    def then_move_on(*args, **kwargs):  # the checkout moves on while the run trains
+        checkout["commit"] = "moved-on"
+        return load_or_create(*args, **kwargs)
+
+    monkeypatch.setattr(runs_module, "_load_or_create", then_move_on)
+    (spec,) = tiny_specs(["ddqn"], seeds=(0,))
+    run_one(spec, tmp_path, verbose=0)
+    final = json.loads((tmp_path / spec.run_id / "final.json").read_text())
+    assert final["software"] == {"git_commit": "at-start"}
+
+
 def test_tiny_study_writes_curves_and_skips_finished_runs(tiny_study):
     from importlib import metadata
 

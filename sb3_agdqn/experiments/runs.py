@@ -249,7 +249,8 @@ SOFTWARE = ("sb3-agdqn", "torch", "numpy", "stable-baselines3", "gymnasium", "py
 def software_versions() -> dict[str, str | None]:
     """
     What trained a run, for ``final.json``: the installed versions of :data:`SOFTWARE` (``None``: not installed),
-    the Python version, and ``git_commit`` of this package's checkout (``None`` outside a git checkout). The same
+    the Python version, and ``git_commit`` of this package's checkout (``None`` outside a git checkout), as read when
+    a run's process starts training. The same
     seed can take another trajectory under other versions, and a result must say which ones made it.
     """
     from importlib import metadata
@@ -517,6 +518,9 @@ def run_one(
     lock = acquire_lock(run_dir, lock_timeout)
     heartbeat = Heartbeat(lock, lock_timeout / 10)
     train_env = eval_env = None
+    # Read when this process starts training: the checkout may move on while a long run goes (a resumed run
+    # records the code of its last part).
+    software = software_versions()
     try:
         heartbeat.start()
         check_spec(run_dir, spec, write=True)
@@ -544,7 +548,7 @@ def run_one(
         final = dict(run=spec.run_id, status="finished", num_timesteps=model.num_timesteps,
                      train_wall_s=train_wall_s, wall_s=wall_s, resumed_from=resumed_from,
                      final=run.rows[-1], torch_threads=th.get_num_threads(), device=str(model.device),
-                     finished_at=time.time(), software=software_versions(),
+                     finished_at=time.time(), software=software,
                      **run.resume_notes)
         write_json(run_dir / FINAL_MARKER, final)
         if not keep_buffer:
