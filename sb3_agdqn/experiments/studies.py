@@ -198,6 +198,10 @@ STUDIES: dict[str, list[StudyEntry]] = {
                    "agdqn", overrides={"glimpse_diagnostics": True, "placement_target_coef": 1.0,
                                        "policy_kwargs": {"remedies": ["saliency", "centre"],
                                                          "emission_lr_multiplier": EMISSION_LR_MULTIPLIER}}),
+        # Without the emission the default never leaves always-forward (docs/results/ablations): do its locations help
+        # as glimpse places, or as a frame feature entering the gating's location stream? Detach them there.
+        _remedy("saliency_detach_centre", "AG-DQN, saliency placement, locations detached in the gating, centre layout",
+                remedies=["saliency", "detach", "centre"]),
         # The whole map met the target through the memory's top-down map (round 6): supervise the frame's part alone.
         StudyEntry("saliency_target_bottom_up_centre", "AG-DQN, the frame's saliency taught the obstacle ahead",
                    "agdqn", overrides={"glimpse_diagnostics": True, "placement_target_coef": 1.0,
