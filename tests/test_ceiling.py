@@ -71,6 +71,14 @@ def test_ceiling_runs_every_encoder_skips_finished_runs_and_writes_the_table(tmp
     assert "| DRQN |" in (tmp_path / "results.md").read_text()
     result = json.loads((tmp_path / "cnn" / "seed_0" / "result.json").read_text())
     assert result["curve"][0]["beta"] == 1.0 and result["curve"][0]["labelled_states"] > 0
+    # Where AG-DQN's glimpses looked on the final test: AG-DQN's rows only, in the table too.
+    final = json.loads((tmp_path / "agdqn" / "seed_0" / "result.json").read_text())["curve"][-1]
+    assert final["glimpse_spread_px"] >= 0 and 0 <= final["glimpse_centre_seen"] <= 1
+    assert not any(key.startswith("glimpse_") for key in result["curve"][-1])
+    assert summary["encoders"]["agdqn"]["glimpse_spread_px"] == final["glimpse_spread_px"]
+    assert "glimpse_spread_px" not in summary["encoders"]["drqn"]
+    table = (tmp_path / "results.md").read_text()
+    assert "| glimpse spread (px) |" in table and f"| {final['glimpse_spread_px']:.1f} |" in table
 
 
 @pytest.mark.parametrize(("kwargs", "message"), [
@@ -78,6 +86,7 @@ def test_ceiling_runs_every_encoder_skips_finished_runs_and_writes_the_table(tmp
     (dict(encoder="drqn", iterations=0), "iterations must be an integer >= 1"),
     (dict(encoder="drqn", layouts_per_iteration=0), "layouts_per_iteration must be an integer >= 1"),
     (dict(encoder="drqn", beta=1.5), r"beta must be in \[0, 1\]"),
+    (dict(encoder="agdqn", placement_target_coef=-1.0), "`placement_target_coef` must be a number >= 0"),
 ])
 def test_bad_specs_are_named(kwargs, message):
     with pytest.raises(CeilingError, match=message):
@@ -88,6 +97,7 @@ def test_bad_specs_are_named(kwargs, message):
     (["ceiling", "--encoders", "resnet"], "unknown encoder 'resnet'"),
     (["ceiling", "--env-set", "fov"], "--env-set expects key:value"),
     (["ceiling-report", "--out", "MISSING"], "does not exist"),
+    (["ceiling", "--encoders", "agdqn", "--placement-target-coef", "-1"], "`placement_target_coef` must be a number"),
 ])
 def test_ceiling_cli_errors(argv, message, capsys, tmp_path):
     argv = [str(tmp_path / a) if a == "MISSING" else a for a in argv]
@@ -150,3 +160,75 @@ def test_policy_overrides_reach_the_imitated_policy():
     spec = _spec("agdqn", policy_overrides={"remedies": ["centre"]})
     assert tuple(Imitation(spec).policy.remedies) == ("centre",)
     assert main(["ceiling", "--policy-set", "nonsense"]) == 2
+
+
+def test_the_glimpse_usage_flies_the_final_tests_episodes():
+    imitation = Imitation(_spec("agdqn"))
+    layouts = ceiling_module()._EvalLayouts(
+        gym.make("UAVObstacleAvoidanceSmall-v0", **{**imitation.env_kwargs, "layout_split": "eval"}))
+    for k in range(3):  # the final test flies eval layout k from reset seed k
+        first, _ = layouts.reset(seed=123)
+        expected, _ = imitation.eval_env.reset(seed=k, options={"layout": k})
+        np.testing.assert_array_equal(first, expected)
+    usage = imitation.glimpse_usage(2)
+    assert 0 <= usage["centre_seen"] <= 1 and usage["spread_px"] >= 0
+    with pytest.raises(CeilingError, match="needs a policy with glimpses"):
+        Imitation(_spec("drqn")).glimpse_usage(1)
+
+
+def ceiling_module():
+    from sb3_agdqn.experiments import ceiling
+
+    return ceiling
+
+
+def _targeted(**kw):
+    imitation = Imitation(_spec("agdqn", placement_target_coef=1.0, **kw))
+    imitation.dataset = [imitation.fly(imitation.train_env, k, k, beta=1.0) for k in range(3)]
+    return imitation
+
+
+def test_the_placement_target_labels_each_frame_and_adds_its_loss(monkeypatch):
+    imitation = _targeted()
+    for episode in imitation.dataset:
+        assert episode.regions is not None and episode.regions.shape == (len(episode.frames), 4)
+    assert any(np.isfinite(e.regions).all(axis=1).any() for e in imitation.dataset), "no frame with an obstacle"
+    calls = []
+    target_loss = ceiling_module().placement_target_loss
+
+    def recording(maps, regions, mask, centres_x, centres_y):
+        loss, mass = target_loss(maps, regions, mask, centres_x, centres_y)
+        calls.append((maps.shape, maps.requires_grad, regions.shape, float(loss.detach())))
+        return loss, mass
+
+    monkeypatch.setattr(ceiling_module(), "placement_target_loss", recording)
+    assert np.isfinite(imitation.train(3))
+    assert len(calls) == 3 and all(grad and maps[:2] == regions[:2] for maps, grad, regions, _ in calls), calls
+    assert 0 < imitation.target_mass <= 1
+    encoder = imitation.q_net.encoder
+    assert encoder.take_placement_maps() is None and not encoder.record_placement_maps  # nothing left behind
+    # The imitation loss is the cross-entropy plus the coefficient times the target, on the same batch.
+    imitation.rng, imitation.spec.placement_target_coef = np.random.default_rng(5), 2.0
+    state = {k: v.clone() for k, v in imitation.q_net.state_dict().items()}
+    imitation.optimizer = th.optim.SGD(imitation.q_net.parameters(), lr=0.0)
+    with_target = imitation.train(1)
+    imitation.q_net.load_state_dict(state)
+    imitation.rng, imitation.spec.placement_target_coef = np.random.default_rng(5), 0.0
+    assert imitation.train(1) == pytest.approx(with_target - 2.0 * calls[-1][3], rel=1e-5)
+
+
+def test_the_placement_target_raises_the_maps_mass_on_the_obstacle_ahead():
+    imitation = _targeted(learning_rate=3e-3)
+    imitation.dataset = [e for e in imitation.dataset if np.isfinite(e.regions).all(axis=1).any()][:1]
+    masses = []
+    for _ in range(15):
+        imitation.train(1)
+        masses.append(imitation.target_mass)
+    assert masses[-1] > masses[0] + 0.05, masses
+
+
+@pytest.mark.parametrize("overrides", [dict(encoder="drqn"), dict(policy_overrides={"remedies": ["centre"]})])
+def test_the_placement_target_needs_saliency_maps(overrides):
+    spec = _spec(**{"encoder": "agdqn", "placement_target_coef": 1.0, **overrides})
+    with pytest.raises(CeilingError, match="needs the agdqn encoder with the remedy 'saliency'"):
+        Imitation(spec)

@@ -13,6 +13,8 @@ from this observation with a perfect teacher: an upper reference for what RL sho
 
 import json
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, cast
@@ -20,10 +22,12 @@ from typing import Any, cast
 import gymnasium as gym
 import numpy as np
 import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.utils import get_device
-from stable_baselines3.common.vec_env import VecTransposeImage
+from stable_baselines3.common.vec_env import DummyVecEnv, VecTransposeImage
 
 from sb3_agdqn.agdqn.agdqn import AGDQN
+from sb3_agdqn.common.glimpse_usage import glimpse_usage
 from sb3_agdqn.common.policies import RecurrentQPolicy
 from sb3_agdqn.common.uav import EPISODE_OUTCOMES, episode_outcome
 from sb3_agdqn.experiments.envs import import_env_packages
@@ -32,7 +36,13 @@ from sb3_agdqn.experiments.overrides import split_key_value
 from sb3_agdqn.experiments.runs import check_device, write_json
 from sb3_agdqn.experiments.stats import stratified_bootstrap_ci
 from sb3_agdqn.experiments.studies import DEFAULT_ENV_ID, load_entry
-from sb3_agdqn.nets.agdqn.placement import placement_reinforce_loss, take_placement_log_probs
+from sb3_agdqn.nets.agdqn.placement import (
+    check_non_negative,
+    placement_reinforce_loss,
+    placement_target_loss,
+    take_placement_log_probs,
+    take_placement_maps,
+)
 
 # encoder name -> zoo config key whose policy (and policy_kwargs) is imitated
 ENCODERS: dict[str, str] = {"agdqn": "agdqn", "darqn": "darqn", "drqn": "drqn", "cnn": "ddqn"}
@@ -60,6 +70,8 @@ class CeilingSpec:
     :param beta: expert mixing decay (iteration k flies the expert's action with probability ``beta ** k``)
     :param eval_episodes: unseen evaluation layouts ``0..eval_episodes-1`` (reset seed = index)
     :param policy_overrides: policy keyword arguments on top of the zoo config's (e.g. AG-DQN's ``remedies``)
+    :param placement_target_coef: AG-DQN with the remedy "saliency": weight of the supervised placement target
+        (the obstacle ahead, as ``AGDQN(placement_target_coef=...)``) added to the imitation loss; 0 leaves it out
     """
 
     encoder: str
@@ -74,6 +86,7 @@ class CeilingSpec:
     beta: float = 0.5
     eval_episodes: int = 100
     policy_overrides: dict[str, Any] = field(default_factory=dict)
+    placement_target_coef: float = 0.0
 
     def __post_init__(self) -> None:
         if self.encoder not in ENCODERS:
@@ -86,6 +99,10 @@ class CeilingSpec:
             raise CeilingError(f"beta must be in [0, 1], got {self.beta!r}")
         if not self.learning_rate > 0:
             raise CeilingError(f"learning_rate must be > 0, got {self.learning_rate!r}")
+        try:
+            self.placement_target_coef = check_non_negative("placement_target_coef", self.placement_target_coef)
+        except ValueError as error:
+            raise CeilingError(str(error)) from None
 
 
 def make_policy(encoder: str, observation_space: gym.Space, action_space: gym.Space,
@@ -100,12 +117,16 @@ def make_policy(encoder: str, observation_space: gym.Space, action_space: gym.Sp
 
 @dataclass
 class Episode:
-    """Frames ``(T, C, H, W)`` uint8 and optimal-action masks ``(T, n_actions)`` of one flown episode."""
+    """
+    Frames ``(T, C, H, W)`` uint8 and optimal-action masks ``(T, n_actions)`` of one flown episode, and with the
+    placement target the obstacle-ahead region of each frame ``(T, 4)`` (NaNs where there is none).
+    """
 
     frames: np.ndarray
     optimal: np.ndarray
     success: bool
     outcome: str = "unknown"
+    regions: np.ndarray | None = None
 
 
 class Imitation:
@@ -133,22 +154,35 @@ class Imitation:
                 "the ceiling's imitation learner does not feed the previous action: drop `previous_action` from "
                 "the policy overrides"
             )
+        if spec.placement_target_coef > 0:
+            try:
+                self.q_net.encoder.placement_bin_centres()  # type: ignore[operator]
+            except (AttributeError, ValueError):
+                raise CeilingError(
+                    "placement_target_coef > 0 needs the agdqn encoder with the remedy 'saliency' (placement maps "
+                    "to supervise)"
+                ) from None
         self.optimizer = th.optim.Adam(self.q_net.parameters(), lr=spec.learning_rate)
         self.rng = np.random.default_rng(spec.seed)
         self.dataset: list[Episode] = []
+        self.target_mass: float | None = None  # the placement target's mass on the region, last train call
 
     def fly(self, env: Any, layout: int, reset_seed: int, beta: float) -> Episode:
         """One episode: the expert's action with probability ``beta`` at each step, else the learner's."""
         obs, _ = env.reset(seed=reset_seed, options={"layout": layout})
         expert = self._expert_class(env.course, env.layout)
         state = self.q_net.initial_state(1)
-        frames, masks, success, outcome = [], [], False, "time_out"
+        frames, masks, regions, success, outcome = [], [], [], False, "time_out"
+        targeted = self.spec.placement_target_coef > 0
         self.q_net.train(False)
         for _ in range(env.course.max_steps):
             frame = np.ascontiguousarray(obs.transpose(2, 0, 1))
             mask = expert.optimal_actions(env.position, env.elapsed_steps)
             frames.append(frame)
             masks.append(mask)
+            if targeted:
+                region = env.obstacle_ahead_region()
+                regions.append(region if region is not None else (np.nan,) * 4)
             with th.no_grad():
                 out, state = self.q_net.unroll(th.as_tensor(frame, device=self.device)[None, None], state)
             learner = int(self.q_net.q_values(out[:, 0]).argmax(dim=1).item())
@@ -157,12 +191,14 @@ class Imitation:
             if terminated:
                 success, outcome = bool(info["is_success"]), episode_outcome(info, action)
                 break
-        return Episode(np.stack(frames), np.stack(masks), success, outcome)
+        return Episode(np.stack(frames), np.stack(masks), success, outcome,
+                       np.asarray(regions, dtype=np.float32) if targeted else None)
 
     def train(self, grad_steps: int) -> float:
         """Gradient steps on random batches of whole episodes; returns the mean loss of the last 50."""
         self.q_net.train(True)
-        losses = []
+        losses: list[float] = []
+        masses: list[float] = []  # the placement target's mass on the region, per gradient step
         for _ in range(grad_steps):
             batch = [self.dataset[i] for i in self.rng.integers(len(self.dataset), size=self.spec.batch_size)]
             steps = max(len(e.frames) for e in batch)
@@ -176,8 +212,13 @@ class Imitation:
             frames_t = th.as_tensor(frames, device=self.device)
             opt = th.as_tensor(optimal, device=self.device)
             mask = th.as_tensor(valid, device=self.device)
-            step_losses = self._step_losses(frames_t, opt, mask)
+            with self._recording_placement_maps():
+                step_losses = self._step_losses(frames_t, opt, mask)
             loss = step_losses.sum() / mask.sum()
+            if self.spec.placement_target_coef > 0:
+                target_loss, mass = self._placement_target(batch, steps, mask)
+                loss = loss + self.spec.placement_target_coef * target_loss
+                masses.append(float(mass))
             placement_log_probs = take_placement_log_probs(self.q_net.encoder)
             if placement_log_probs is not None:  # AG-DQN with `placement_noise`: as AGDQN's loss, coefficient 1
                 with th.no_grad():  # the self-critical baseline: the emitted placements, without noise
@@ -189,7 +230,35 @@ class Imitation:
             th.nn.utils.clip_grad_norm_(self.q_net.parameters(), 10.0)
             self.optimizer.step()
             losses.append(float(loss.detach()))
+        self.target_mass = float(np.nanmean(masses[-50:])) if masses and np.isfinite(masses[-50:]).any() else None
         return float(np.mean(losses[-50:]))
+
+    @contextmanager
+    def _recording_placement_maps(self) -> Iterator[None]:
+        """With the placement target, the encoder keeps the targeted glimpse's maps of the pass inside."""
+        encoder: Any = self.q_net.encoder
+        if self.spec.placement_target_coef <= 0:
+            yield
+            return
+        take_placement_maps(encoder)  # drop maps of earlier passes
+        encoder.record_placement_maps = True
+        try:
+            yield
+        finally:
+            encoder.record_placement_maps = False
+
+    def _placement_target(self, batch: list[Episode], steps: int, mask: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """The placement target's loss on the maps the last pass recorded, and their mass on the regions."""
+        encoder: Any = self.q_net.encoder
+        regions = np.full((len(batch), steps, 4), np.nan, dtype=np.float32)
+        for b, episode in enumerate(batch):
+            assert episode.regions is not None, "episodes flown without the target's regions"
+            regions[b, : len(episode.regions)] = episode.regions
+        maps = take_placement_maps(encoder)
+        assert maps is not None, "the imitation pass recorded no placement maps"
+        centres_x, centres_y = encoder.placement_bin_centres()
+        return placement_target_loss(maps, th.as_tensor(regions, device=self.device), mask.float(), centres_x,
+                                     centres_y)
 
     def _step_losses(self, frames: th.Tensor, optimal: th.Tensor, valid: th.Tensor) -> th.Tensor:
         """``(B, T)`` negative log-likelihood of the optimal-action set per step; 0 on padded steps."""
@@ -198,12 +267,37 @@ class Imitation:
         log_p = th.logsumexp(logits.masked_fill(~optimal, -th.inf), -1) - th.logsumexp(logits, -1)
         return th.where(valid, -log_p, 0.0)  # padded steps have no optimal action
 
-    def evaluate(self, n_episodes: int) -> dict[str, float]:
-        """Greedy success rate on eval layouts ``0..n-1``, and the share of each way an episode ended."""
+    def evaluate(self, n_episodes: int, glimpses: bool = False) -> dict[str, float]:
+        """
+        Greedy success rate on eval layouts ``0..n-1``, and the share of each way an episode ended.
+
+        :param n_episodes: evaluation layouts
+        :param glimpses: for a policy with glimpses, also where they looked on those episodes (``glimpse_*``, see
+            :meth:`glimpse_usage`)
+        """
         episodes = [self.fly(self.eval_env, k, k, beta=0.0) for k in range(n_episodes)]
         ends = [e.outcome for e in episodes]
-        return {"success_rate": float(np.mean([e.success for e in episodes])),
-                **{f"end_{name}": ends.count(name) / len(ends) for name in EPISODE_OUTCOMES if name != "success"}}
+        result = {"success_rate": float(np.mean([e.success for e in episodes])),
+                  **{f"end_{name}": ends.count(name) / len(ends) for name in EPISODE_OUTCOMES if name != "success"}}
+        if glimpses and "locations" in self.policy.state_names:
+            result.update({f"glimpse_{key}": value for key, value in self.glimpse_usage(n_episodes).items()})
+        return result
+
+    def glimpse_usage(self, n_episodes: int) -> dict[str, float]:
+        """
+        Where the glimpses look on eval layouts ``0..n-1`` (flown again, greedily, through the policy's
+        ``predict``): :meth:`~sb3_agdqn.common.glimpse_usage.GlimpseUsageRecorder.summary`, as the study's
+        ``failures`` reports for trained agents.
+        """
+        env = _EvalLayouts(gym.make(self.spec.env_id, **{**self.env_kwargs, "layout_split": "eval"}))
+        vec_env = VecTransposeImage(DummyVecEnv([lambda: env]))
+        try:
+            usage = glimpse_usage(cast(BaseAlgorithm, _PolicyAsModel(self.policy)), vec_env, n_episodes)
+        finally:
+            vec_env.close()
+        if usage is None:
+            raise CeilingError("glimpse_usage needs a policy with glimpses (AG-DQN)")
+        return usage
 
     def run(self, out_dir: Path | None = None, verbose: int = 1) -> dict[str, Any]:
         """All DAgger iterations; writes ``result.json`` under ``out_dir`` (if given) and returns it."""
@@ -219,8 +313,11 @@ class Imitation:
             row = {"iteration": k, "beta": beta, "labelled_states": int(sum(len(e.frames) for e in self.dataset)),
                    "loss": loss, "time_s": time.perf_counter() - start}
             last = k == spec.iterations - 1
+            if self.target_mass is not None:
+                row["placement_target_mass"] = self.target_mass
             if last or k % 2 == 1:
-                row.update(self.evaluate(spec.eval_episodes if last else max(spec.eval_episodes // 2, 1)))
+                row.update(self.evaluate(spec.eval_episodes if last else max(spec.eval_episodes // 2, 1),
+                                         glimpses=last))
             curve.append(row)
             if verbose:
                 print(f"[{spec.encoder} seed {spec.seed}] " + ", ".join(f"{k}={_fmt(v)}" for k, v in row.items()),
@@ -233,6 +330,28 @@ class Imitation:
             run_dir.mkdir(parents=True, exist_ok=True)
             write_json(run_dir / "result.json", result)
         return result
+
+
+class _EvalLayouts(gym.Wrapper):
+    """Resets to the evaluation's episodes in turn: layout ``k`` with reset seed ``k``, for k = 0, 1, 2, ..."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self._next_layout = 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        layout, self._next_layout = self._next_layout, self._next_layout + 1
+        return self.env.reset(seed=layout, options={"layout": layout})
+
+
+@dataclass
+class _PolicyAsModel:
+    """A bare policy where the evaluation helpers expect a model: ``policy`` and ``predict``."""
+
+    policy: RecurrentQPolicy
+
+    def predict(self, *args: Any, **kwargs: Any) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        return self.policy.predict(*args, **kwargs)
 
 
 def _fmt(value: Any) -> str:
@@ -266,20 +385,37 @@ def summarize(out_dir: Path) -> dict[str, Any]:
                          "success": finals.tolist(), "mean": float(finals.mean()), "ci95": [float(lo), float(hi)],
                          "labelled_states": groups[encoder][0]["curve"][-1]["labelled_states"],
                          "iterations": groups[encoder][0]["spec"]["iterations"],
-                         "time_s": float(np.median([r["train_time_s"] for r in groups[encoder]]))}
+                         "time_s": float(np.median([r["train_time_s"] for r in groups[encoder]])),
+                         **_mean_final(groups[encoder], ("glimpse_spread_px", "glimpse_covers_obstacle_ahead",
+                                                         "placement_target_mass"))}
     summary = {"env_kwargs": json.loads(envs.pop()), "encoders": rows}
     write_json(out_dir / "summary.json", summary)
     lines = [f"Imitation ceiling, env kwargs {summary['env_kwargs']}", "",
              "| encoder | final success (mean [95% CI]) | per seed | DAgger iterations | labelled states "
-             "| time per run |",
-             "| --- | --- | --- | --- | --- | --- |"]
+             "| time per run | glimpse spread (px) | covers the obstacle ahead | target mass |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for row in rows.values():
         lines.append(f"| {row['label']} | {row['mean']:.2f} [{row['ci95'][0]:.2f}, {row['ci95'][1]:.2f}] | "
                      f"{', '.join(f'{s:.2f}' for s in row['success'])} | {row['iterations']} | "
-                     f"{row['labelled_states']} | "
-                     f"{row['time_s']:.0f} s |")
+                     f"{row['labelled_states']} | {row['time_s']:.0f} s | "
+                     f"{_cell(row.get('glimpse_spread_px'), '.1f')} | "
+                     f"{_cell(row.get('glimpse_covers_obstacle_ahead'), '.0%')} | "
+                     f"{_cell(row.get('placement_target_mass'), '.2f')} |")
+    lines += ["", "Glimpse columns (AG-DQN; - where not measured): over the final test's episodes, as the studies' "
+              "`failures` reports them. Target mass: the placement target's probability on the obstacle ahead, "
+              "last 50 gradient steps (- without the target)."]
     (out_dir / "results.md").write_text("\n".join(lines) + "\n")
     return summary
+
+
+def _mean_final(results: list[dict[str, Any]], keys: tuple[str, ...]) -> dict[str, float]:
+    """The mean over runs of each key of their last curve row that every run has (runs before a key: left out)."""
+    finals = [r["curve"][-1] for r in results]
+    return {key: float(np.mean([f[key] for f in finals])) for key in keys if all(key in f for f in finals)}
+
+
+def _cell(value: float | None, spec: str) -> str:
+    return "-" if value is None or not np.isfinite(value) else format(value, spec)
 
 
 def parse_env_set(values: list[str], flag: str = "--env-set") -> dict[str, Any]:
