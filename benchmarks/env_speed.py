@@ -8,9 +8,9 @@ Run: ``python benchmarks/env_speed.py`` (``--quick`` for a short smoke run). Pri
 * over 200 evaluation layouts at default difficulty: mean return, success rate and flight distance of a
   uniformly random policy, of always-forward, and of the layout solver's optimal path.
 
-``--info-cost`` instead times env steps at 64 px (the CPU-sized task) with and without the ``obstacle_ahead``
-entry of ``info`` (a swept test and a projection per step), in interleaved blocks, resets not counted, and prints
-the ratio.
+``--info-cost`` instead times env steps at 64 px (the CPU-sized task) with and without the image-region entries
+of ``info``, ``obstacle_ahead`` and ``nearest_obstacle`` (a swept test and a projection per obstacle per step), in
+interleaved blocks, resets not counted, and prints the ratio.
 """
 
 from __future__ import annotations
@@ -160,15 +160,20 @@ def dqn_calibration(n_obstacles: int, steps: int = 40_000, n_eval: int = 100) ->
 
 
 def info_cost(n_steps: int, blocks: int = 10) -> tuple[float, float]:
-    """Median ms per env step with and without ``info["obstacle_ahead"]``, at 64 px, 4 obstacles, fov 120."""
+    """
+    Median ms per env step with and without ``info["obstacle_ahead"]`` and ``info["nearest_obstacle"]``, at 64 px,
+    4 obstacles, fov 120.
+    """
     env = gym.make("UAVObstacleAvoidanceSmall-v0", n_obstacles=4, fov=120).unwrapped
-    region = env.obstacle_ahead_region
+    methods = ("obstacle_ahead_region", "nearest_obstacle_region")
+    regions = {name: getattr(env, name) for name in methods}
     times: dict[bool, list[float]] = {True: [], False: []}
     env.reset(seed=0)
     for _ in range(blocks):
         for with_info in (True, False):
-            # Without it, the region is None: the info then holds NaNs, as for a clear path.
-            env.obstacle_ahead_region = region if with_info else (lambda *args, **kwargs: None)
+            # Without them, the regions are None: the info then holds NaNs, as for a clear path.
+            for name in methods:
+                setattr(env, name, regions[name] if with_info else (lambda *args, **kwargs: None))
             elapsed = 0.0
             for _ in range(n_steps):  # steps only: a reset's cost varies with the layout
                 start = time.perf_counter()
@@ -187,12 +192,13 @@ def main() -> None:
     parser.add_argument("--dqn-calibration", type=int, metavar="N_OBSTACLES", default=None,
                         help="instead: train SB3 DQN (4 frames, 40k steps, 64 px) and report eval success")
     parser.add_argument("--info-cost", action="store_true",
-                        help="instead: the cost of info['obstacle_ahead'] per env step at 64 px")
+                        help="instead: the cost of info['obstacle_ahead'] and info['nearest_obstacle'] per env "
+                             "step at 64 px")
     args = parser.parse_args()
     if args.info_cost:
         with_info, without = info_cost(40 if args.quick else 400)
         print(f"64 px, 4 obstacles, fov 120, always forward: {with_info:.3f} ms per env step with "
-              f"info['obstacle_ahead'], {without:.3f} ms without; ratio {with_info / without:.3f} "
+              f"info['obstacle_ahead'] and info['nearest_obstacle'], {without:.3f} ms without; ratio {with_info / without:.3f} "
               f"(medians of 10 interleaved blocks)")
         return
     if args.dqn_calibration is not None:

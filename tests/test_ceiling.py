@@ -227,6 +227,21 @@ def test_the_placement_target_raises_the_maps_mass_on_the_obstacle_ahead():
     assert masses[-1] > masses[0] + 0.05, masses
 
 
+def test_the_nearest_obstacle_target_labels_frames_with_its_own_region():
+    imitation = _targeted(placement_target="nearest_obstacle")
+    episode = imitation.dataset[0]
+    env = imitation.train_env
+    env.reset(seed=0, options={"layout": 0})
+    np.testing.assert_allclose(episode.regions[0], env.nearest_obstacle_region(), rtol=1e-6)
+    assert np.isfinite(imitation.train(2))
+    with pytest.raises(CeilingError, match="`placement_target` must be one of"):
+        _spec("agdqn", placement_target_coef=1.0, placement_target="nearest")
+    chase = Imitation(_spec("agdqn", placement_target_coef=1.0,
+                            env_overrides=dict(image_size=36, camera_height=1.0)))
+    with pytest.raises(CeilingError, match="'obstacle_ahead': the env's info has no such key"):
+        chase.fly(chase.train_env, 0, 0, beta=1.0)
+
+
 @pytest.mark.parametrize("overrides", [dict(encoder="drqn"), dict(policy_overrides={"remedies": ["centre"]})])
 def test_the_placement_target_needs_saliency_maps(overrides):
     spec = _spec(**{"encoder": "agdqn", "placement_target_coef": 1.0, **overrides})

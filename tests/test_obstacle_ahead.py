@@ -91,13 +91,15 @@ def test_glimpse_usage_callback_logs_during_learn() -> None:
         GlimpseUsageCallback(eval_freq=0)
 
 
-def test_info_reports_the_region_of_the_frame_it_comes_with() -> None:
+@pytest.mark.parametrize(("key", "method"), [("obstacle_ahead", "obstacle_ahead_region"),
+                                             ("nearest_obstacle", "nearest_obstacle_region")])
+def test_info_reports_the_region_of_the_frame_it_comes_with(key: str, method: str) -> None:
     env = gym.make(SMALL, n_obstacles=4)
     _, info = env.reset(seed=3)
     seen_none = seen_region = False
-    for _ in range(60):
-        region = env.unwrapped.obstacle_ahead_region()
-        value = info["obstacle_ahead"]
+    for _ in range(80):
+        region = getattr(env.unwrapped, method)()
+        value = info[key]
         assert value.dtype == np.float32 and value.shape == (4,)
         if region is None:
             assert np.isnan(value).all()
@@ -108,12 +110,35 @@ def test_info_reports_the_region_of_the_frame_it_comes_with() -> None:
         _, _, terminated, truncated, info = env.step(env.action_space.sample())
         if terminated or truncated:
             _, info = env.reset()
-    assert seen_region and seen_none
+    # 4 obstacles leave one in view nearly always; the NaN of an empty view is tested with a layout below.
+    assert seen_region and (seen_none or key == "nearest_obstacle")
     env.close()
 
 
 def test_a_chase_camera_reports_no_region() -> None:
     env = gym.make(SMALL, camera_height=1.0)
     _, info = env.reset(seed=0)
-    assert "obstacle_ahead" not in info
+    assert "obstacle_ahead" not in info and "nearest_obstacle" not in info
+    with pytest.raises(ValueError, match="nearest_obstacle_region models the default camera only"):
+        env.unwrapped.nearest_obstacle_region()
+    env.close()
+
+
+def pillars(*centres: tuple[float, float]) -> Layout:
+    return Layout(start=(0.0, 0.0), kinds=("pillar",) * len(centres), centers=np.array(centres),
+                  sizes=np.full((len(centres), 2), 0.6), velocities=np.zeros(len(centres)))
+
+
+def test_the_nearest_obstacle_is_the_nearest_front_face_the_image_shows() -> None:
+    env = gym.make(SMALL, randomize_appearance=False).unwrapped
+    env.reset(seed=0, options={"layout": pillars((6.0, 0.0), (2.0, 1.5))})
+    far_ahead, beside = env.obstacle_ahead_region(), env.nearest_obstacle_region()
+    assert beside is not None and far_ahead is not None
+    assert beside[2] < far_ahead[0], "the nearer pillar, to the left (u < 0), is the nearest one in view"
+    assert beside[2] - beside[0] > far_ahead[2] - far_ahead[0]  # nearer: wider in the image
+    # Out of the 120-degree view (far to the side at 1 m ahead) or behind the camera: not in view.
+    env.reset(seed=0, options={"layout": pillars((6.0, 0.0), (1.0, 3.0), (-1.0, 0.0))})
+    assert env.nearest_obstacle_region() == env.obstacle_ahead_region()
+    _, info = env.reset(seed=0, options={"layout": pillars((-1.0, 0.0))})
+    assert env.nearest_obstacle_region() is None and np.isnan(info["nearest_obstacle"]).all()
     env.close()

@@ -293,6 +293,24 @@ def test_the_placement_target_needs_saliency_maps_and_a_reporting_env() -> None:
         model.learn(10)
 
 
+def test_the_nearest_obstacle_target_reads_its_own_info_and_is_saved(tmp_path) -> None:
+    model = make_uav_model(placement_target="nearest_obstacle")
+    assert model.replay_buffer.observation_info_key == "nearest_obstacle"
+    model.learn(60)
+    data = model.replay_buffer.sample(8)
+    assert data.observation_infos is not None and bool(th.isfinite(data.observation_infos).any())
+    assert 0 < model.logger.name_to_value["glimpse/target_mass"] <= 1
+    model.save(tmp_path / "model.zip")
+    assert AGDQN.load(tmp_path / "model.zip").placement_target == "nearest_obstacle"
+    del model.placement_target  # a zip saved before the option: the obstacle ahead
+    assert model._placement_target_key() == "obstacle_ahead"
+
+
+def test_a_bad_placement_target_is_named() -> None:
+    with pytest.raises(ValueError, match="`placement_target` must be one of 'obstacle_ahead', 'nearest_obstacle'"):
+        make_uav_model(placement_target="obstacle")
+
+
 def test_the_bottom_up_target_supervises_the_frames_part_of_the_map_alone() -> None:
     model = make_uav_model(policy_kwargs_extra={"placement_target_bottom_up": True})
     encoder = model.q_net.encoder

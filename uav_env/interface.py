@@ -24,6 +24,7 @@ __all__ = [
     "INFO_COLLISION",
     "INFO_FLIGHT_DISTANCE",
     "INFO_KEYS",
+    "INFO_NEAREST_OBSTACLE",
     "INFO_OBSTACLE_AHEAD",
     "INFO_SUCCESS",
     "LEFT",
@@ -44,6 +45,8 @@ INFO_COLLIDED_WITH = "collided_with"  # what was hit: HIT_OBSTACLE, HIT_WALL, or
 # image coordinates (UAVObstacleAvoidanceEnv.obstacle_ahead_region); NaNs when there is none. Default camera only:
 # a chase camera's info has no such key.
 INFO_OBSTACLE_AHEAD = "obstacle_ahead"
+# The same for the nearest obstacle whose front face is in view (UAVObstacleAvoidanceEnv.nearest_obstacle_region).
+INFO_NEAREST_OBSTACLE = "nearest_obstacle"
 INFO_KEYS = (
     INFO_FLIGHT_DISTANCE,
     INFO_SUCCESS,
@@ -54,6 +57,7 @@ INFO_KEYS = (
     "layout_index",
     "steps",
     INFO_OBSTACLE_AHEAD,
+    INFO_NEAREST_OBSTACLE,
 )
 HIT_OBSTACLE = "obstacle"
 HIT_WALL = "wall"

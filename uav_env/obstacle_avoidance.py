@@ -24,7 +24,7 @@ from uav_env.flight import Flight
 from uav_env.geometry import DEFAULT_KIND_WEIGHTS, FORWARD, KINDS, SPLIT_SIZE, SPLITS, Course, Layout
 from uav_env.layouts import Difficulty, generate_layout, layout_seed
 from uav_env.solver import Solution, solve
-from uav_env.view import first_obstacle_ahead, front_face_region
+from uav_env.view import first_obstacle_ahead, front_face_region, nearest_obstacle_in_view
 
 P = ParamSpec("P")
 MIN_IMAGE_SIZE = 16
@@ -329,9 +329,29 @@ class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
         :raises ValueError: for a camera other than the default one (``camera_height``, ``camera_back`` and
             ``camera_pitch`` all 0), whose image the geometry does not model
         """
+        x, y, boxes = self._camera_scene("obstacle_ahead_region", at_start)
+        first = first_obstacle_ahead(self.course, boxes, x, y)
+        if first is None:
+            return None
+        return front_face_region(self.course, boxes[first], x, y, self.image_size, self.fov)
+
+    def nearest_obstacle_region(self, at_start: bool = False) -> tuple[float, float, float, float] | None:
+        """
+        Where the camera shows the nearest obstacle in view (:func:`uav_env.view.nearest_obstacle_in_view`): the
+        front face, nearest ahead, of those the image shows, as :meth:`obstacle_ahead_region` gives its region;
+        ``None`` when no obstacle's front face is in view.
+
+        :param at_start: for the episode's first frame (the layout's start) instead of the current one
+        :raises ValueError: for a camera other than the default one
+        """
+        x, y, boxes = self._camera_scene("nearest_obstacle_region", at_start)
+        return nearest_obstacle_in_view(self.course, boxes, x, y, self.image_size, self.fov)
+
+    def _camera_scene(self, method: str, at_start: bool) -> tuple[float, float, np.ndarray]:
+        """The camera's ``x, y`` and the obstacles' boxes of the current frame (or the episode's first)."""
         if self.camera_settings != (0.0, 0.0, 0.0):
             raise ValueError(
-                "obstacle_ahead_region models the default camera only (camera_height=0, camera_back=0, "
+                f"{method} models the default camera only (camera_height=0, camera_back=0, "
                 f"camera_pitch=0); this env has {self.camera_settings}"
             )
         if self._flight is None or self.layout is None:
@@ -339,12 +359,9 @@ class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
         if at_start:
             (x, y), boxes = self.layout.start, self.layout.boxes()
         else:
-            x, y = float(self._flight.position[0]), float(self._flight.position[1])
+            x, y = self._flight.position[0], self._flight.position[1]
             boxes = self.layout.boxes(self._flight.centers)
-        first = first_obstacle_ahead(self.course, boxes, float(x), float(y))
-        if first is None:
-            return None
-        return front_face_region(self.course, boxes[first], float(x), float(y), self.image_size, self.fov)
+        return float(x), float(y), boxes
 
     def _info(self) -> dict[str, Any]:
         f = self._flight
@@ -362,8 +379,9 @@ class UAVObstacleAvoidanceEnv(gym.Env[np.ndarray, np.int64]):
         if self.camera_settings == (0.0, 0.0, 0.0):  # the geometry models the default camera only
             # The returned frame's obstacle_ahead_region, NaNs when a forward flight meets none: a training-time
             # target for where to look (AGDQN's placement_target_coef), never an input of the policy.
-            region = self.obstacle_ahead_region()
-            info["obstacle_ahead"] = np.array(region if region is not None else (np.nan,) * 4, dtype=np.float32)
+            for key, region in (("obstacle_ahead", self.obstacle_ahead_region()),
+                                ("nearest_obstacle", self.nearest_obstacle_region())):
+                info[key] = np.array(region if region is not None else (np.nan,) * 4, dtype=np.float32)
         return info
 
     def render(self) -> np.ndarray | None:

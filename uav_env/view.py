@@ -1,9 +1,11 @@
-"""What the camera shows of the obstacle ahead: the image region of the obstacle a forward flight would hit.
+"""What the camera shows of the obstacles: the image region of the obstacle a forward flight would hit, and of the
+nearest one in view.
 
 Used by the analysis of AG-DQN's glimpses (issue 16): does a glimpse cover the obstacle the drone would hit by
-flying straight on? Pure geometry, no rendering, for the default camera only (at the drone's position, level,
-looking +x, horizontal field of view ``fov``): a chase camera (``camera_height``, ``camera_back``,
-``camera_pitch``) sees the scene from elsewhere and is refused with a ``ValueError``.
+flying straight on? And as training targets of where to look. Pure geometry, no rendering, for the default camera
+only (at the drone's position, level, looking +x, horizontal field of view ``fov``): a chase camera
+(``camera_height``, ``camera_back``, ``camera_pitch``) sees the scene from elsewhere and is refused with a
+``ValueError``.
 
 Image coordinates are those of the glimpses: ``(u, v)`` in ``[-1, 1]``, ``u = -1`` the left edge, ``v = -1`` the
 top edge. A point ``dx`` metres ahead of the camera, ``dy`` to its left and ``dz`` above it lies at
@@ -74,3 +76,36 @@ def front_face_region(
     band = course.drone_half_height / depth / tan_v
     clip = lambda value: min(max(value, -1.0), 1.0)  # noqa: E731
     return clip(u_left), clip(-band), clip(u_right), clip(band)
+
+
+def nearest_obstacle_in_view(
+    course: Course,
+    boxes: np.ndarray,
+    x: float,
+    y: float,
+    image_hw: tuple[int, int],
+    fov_deg: float,
+) -> tuple[float, float, float, float] | None:
+    """
+    The :func:`front_face_region` of the obstacle whose front face is nearest ahead of the camera among those the
+    image shows (any part of the face inside the field of view), ``None`` if no front face is in view.
+
+    Unlike the obstacle ahead, it moves across the image as the drone flies past obstacles beside its path.
+    Occlusion is not modelled: the nearest face ahead is in front of the others.
+
+    :param course: hall geometry
+    :param boxes: the obstacles' rounded boxes ``(M, 5)`` at their current positions
+    :param x: camera (drone) x
+    :param y: camera (drone) y
+    :param image_hw: image ``(H, W)``
+    :param fov_deg: horizontal field of view (degrees)
+    """
+    best, best_depth = None, math.inf
+    for box in boxes:
+        depth = float(box[0] - box[4]) - x
+        if depth >= best_depth:
+            continue
+        region = front_face_region(course, box, x, y, image_hw, fov_deg)
+        if region is not None and region[2] > region[0]:  # clipped to a single edge: outside the image
+            best, best_depth = region, depth
+    return best

@@ -30,7 +30,7 @@ from sb3_agdqn.common.policies import RecurrentQPolicy, state_to_numpy
 from sb3_agdqn.common.sequence_buffer import PrioritizedSequenceReplayBuffer, SequenceReplayBuffer
 from sb3_agdqn.common.targets import n_step_targets, take_actions, take_steps
 from sb3_agdqn.common.type_aliases import RecurrentState, SequenceSamples
-from sb3_agdqn.common.uav import INFO_OBSTACLE_AHEAD
+from sb3_agdqn.common.uav import INFO_OBSTACLE_AHEAD, check_placement_target
 from sb3_agdqn.nets.agdqn.placement import (
     check_non_negative,
     placement_reinforce_loss,
@@ -135,6 +135,9 @@ class AGDQN(DQN):
         placement_target_loss`); the buffer keeps that info per step. Privileged information used in training only:
         acting never reads it. 0 (the default) turns it off; the env must report the key (the UAV env does for its
         default camera)
+    :param placement_target: the info key of that target: ``"obstacle_ahead"`` (the default: the obstacle a forward
+        flight would hit) or ``"nearest_obstacle"`` (the nearest obstacle in view, which moves across the image as
+        the drone flies past obstacles)
 
     The other arguments are those of :class:`stable_baselines3.DQN` (``buffer_size`` counts steps; the
     paper's Table 1 uses 32,768, gamma 0.999, batch 32 sequences, Adam with AMSGrad
@@ -177,6 +180,7 @@ class AGDQN(DQN):
         glimpse_diagnostics: bool = False,
         placement_loss_coef: float = 1.0,
         placement_target_coef: float = 0.0,
+        placement_target: str = INFO_OBSTACLE_AHEAD,
         max_grad_norm: float = 10,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -249,6 +253,7 @@ class AGDQN(DQN):
         self.placement_loss_coef = check_non_negative("placement_loss_coef", placement_loss_coef)
         self._placement_losses: list[th.Tensor] = []  # this train() call's, for the logger
         self.placement_target_coef = check_non_negative("placement_target_coef", placement_target_coef)
+        self.placement_target = check_placement_target(placement_target)
         self._placement_target_stats: list[tuple[th.Tensor, th.Tensor]] = []  # (loss, mass on the region)
         if self._builds_glimpse_policy():
             self.policy_kwargs = pin_remedies(self.policy_kwargs)  # the zip then names the network it holds
@@ -299,7 +304,7 @@ class AGDQN(DQN):
                     "`placement_target_coef` > 0 needs the AG-DQN policy with the remedy 'saliency' (placement maps "
                     "to supervise); use 0 for other policies"
                 ) from None
-            target_kwargs = dict(observation_info_key=INFO_OBSTACLE_AHEAD, observation_info_shape=(4,))
+            target_kwargs = dict(observation_info_key=self._placement_target_key(), observation_info_shape=(4,))
         return buffer_class(
             self.buffer_size,
             self.observation_space,
@@ -609,7 +614,7 @@ class AGDQN(DQN):
         """The supervised placement loss of the trained steps (``placement_target_coef``); logs it and the mass."""
         if data.observation_infos is None:
             raise ValueError(
-                f"`placement_target_coef` > 0 needs a replay buffer that keeps info[{INFO_OBSTACLE_AHEAD!r}] "
+                f"`placement_target_coef` > 0 needs a replay buffer that keeps info[{self._placement_target_key()!r}] "
                 "(observation_info_key): a custom `replay_buffer_class` must accept it"
             )
         assert maps is not None, "the online pass recorded no placement maps"
@@ -620,6 +625,9 @@ class AGDQN(DQN):
         loss, mass = placement_target_loss(maps, regions, data.mask[:, self.burn_in:].float(), centres_x, centres_y)
         self._placement_target_stats.append((loss.detach(), mass))
         return loss
+
+    def _placement_target_key(self) -> str:
+        return getattr(self, "placement_target", INFO_OBSTACLE_AHEAD)  # zips saved before the option: that target
 
     def _step_losses(self, taken: th.Tensor, target: th.Tensor) -> th.Tensor:
         """``(B, L)`` loss per trained step: Huber on Q-values, or the cross-entropy of projected distributions."""

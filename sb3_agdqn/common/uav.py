@@ -16,6 +16,7 @@ from uav_env import (  # re-exported for the callbacks
     FORWARD,
     INFO_COLLISION,
     INFO_FLIGHT_DISTANCE,
+    INFO_NEAREST_OBSTACLE,
     INFO_OBSTACLE_AHEAD,
     INFO_SUCCESS,
     SPLITS,
@@ -28,12 +29,15 @@ __all__ = [
     "FORWARD_ACTION",
     "INFO_COLLISION",
     "INFO_FLIGHT_DISTANCE",
+    "INFO_NEAREST_OBSTACLE",
     "INFO_OBSTACLE_AHEAD",
     "INFO_SUCCESS",
     "OBSTACLE_AHEAD_METHOD",
+    "PLACEMENT_TARGETS",
     "SPLITS",
     "AlwaysForwardPolicy",
     "action_names",
+    "check_placement_target",
     "episode_outcome",
     "is_uav",
     "is_uav_id",
@@ -43,6 +47,18 @@ __all__ = [
 FORWARD_ACTION = FORWARD
 # The UAV env's method giving the image region of the obstacle a forward flight would hit (uav_env.view).
 OBSTACLE_AHEAD_METHOD = "obstacle_ahead_region"
+# The info keys a placement target can name (AGDQN's placement_target): image regions the UAV env reports per frame.
+PLACEMENT_TARGETS = (INFO_OBSTACLE_AHEAD, INFO_NEAREST_OBSTACLE)
+
+
+def check_placement_target(value: object) -> str:
+    """``value`` if it is one of :data:`PLACEMENT_TARGETS`, else a ``ValueError`` naming ``placement_target``."""
+    if value not in PLACEMENT_TARGETS:
+        raise ValueError(f"`placement_target` must be one of {', '.join(map(repr, PLACEMENT_TARGETS))} (the UAV env's "
+                         f"info key of the image region to look at), got {value!r}")
+    return str(value)
+
+
 # How an episode ended, from its last info and action; "unknown" for envs other than the UAV env.
 EPISODE_OUTCOMES = ("success", "forward_into_obstacle", "sideways_into_obstacle", "into_wall", "time_out")
 

@@ -147,6 +147,8 @@ def build_parser() -> argparse.ArgumentParser:
     ceiling.add_argument("--placement-target-coef", type=float, default=0.0,
                          help="agdqn with the remedy saliency: weight of the supervised placement target (the "
                               "obstacle ahead) in the imitation loss, as AGDQN(placement_target_coef); default 0")
+    ceiling.add_argument("--placement-target", default="obstacle_ahead",
+                         help="the info key of that target: obstacle_ahead (default) or nearest_obstacle")
     _add_backend_options(ceiling)
     ceiling.add_argument("--device", default="cpu",
                          help="torch device of the runs: cpu (default), cuda, cuda:<index> or auto (CUDA if present)")
@@ -183,7 +185,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                          policy_overrides=parse_env_set(args.policy_set, "--policy-set"),
                                  iterations=args.iterations, layouts_per_iteration=args.layouts,
                                  grad_steps=args.grad_steps, eval_episodes=args.eval_episodes,
-                                 placement_target_coef=args.placement_target_coef)
+                                 placement_target_coef=args.placement_target_coef,
+                                 placement_target=args.placement_target)
                      for e in args.encoders for s in args.seeds]
             run_ceilings(ceiling_specs, args.out, workers=_workers(args, len(ceiling_specs)),
                          device=check_device(args.device), backend=args.backend, address=args.address)

@@ -29,7 +29,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecTransposeImage
 from sb3_agdqn.agdqn.agdqn import AGDQN
 from sb3_agdqn.common.glimpse_usage import glimpse_usage
 from sb3_agdqn.common.policies import RecurrentQPolicy
-from sb3_agdqn.common.uav import EPISODE_OUTCOMES, episode_outcome
+from sb3_agdqn.common.uav import EPISODE_OUTCOMES, INFO_OBSTACLE_AHEAD, check_placement_target, episode_outcome
 from sb3_agdqn.experiments.envs import import_env_packages
 from sb3_agdqn.experiments.executors import Crashed, check_backend, run_calls
 from sb3_agdqn.experiments.overrides import split_key_value
@@ -71,7 +71,8 @@ class CeilingSpec:
     :param eval_episodes: unseen evaluation layouts ``0..eval_episodes-1`` (reset seed = index)
     :param policy_overrides: policy keyword arguments on top of the zoo config's (e.g. AG-DQN's ``remedies``)
     :param placement_target_coef: AG-DQN with the remedy "saliency": weight of the supervised placement target
-        (the obstacle ahead, as ``AGDQN(placement_target_coef=...)``) added to the imitation loss; 0 leaves it out
+        (as ``AGDQN(placement_target_coef=...)``) added to the imitation loss; 0 leaves it out
+    :param placement_target: the env's info key of that target's region, as ``AGDQN(placement_target=...)``
     """
 
     encoder: str
@@ -87,6 +88,7 @@ class CeilingSpec:
     eval_episodes: int = 100
     policy_overrides: dict[str, Any] = field(default_factory=dict)
     placement_target_coef: float = 0.0
+    placement_target: str = INFO_OBSTACLE_AHEAD
 
     def __post_init__(self) -> None:
         if self.encoder not in ENCODERS:
@@ -101,6 +103,7 @@ class CeilingSpec:
             raise CeilingError(f"learning_rate must be > 0, got {self.learning_rate!r}")
         try:
             self.placement_target_coef = check_non_negative("placement_target_coef", self.placement_target_coef)
+            self.placement_target = check_placement_target(self.placement_target)
         except ValueError as error:
             raise CeilingError(str(error)) from None
 
@@ -169,7 +172,7 @@ class Imitation:
 
     def fly(self, env: Any, layout: int, reset_seed: int, beta: float) -> Episode:
         """One episode: the expert's action with probability ``beta`` at each step, else the learner's."""
-        obs, _ = env.reset(seed=reset_seed, options={"layout": layout})
+        obs, info = env.reset(seed=reset_seed, options={"layout": layout})
         expert = self._expert_class(env.course, env.layout)
         state = self.q_net.initial_state(1)
         frames, masks, regions, success, outcome = [], [], [], False, "time_out"
@@ -180,9 +183,11 @@ class Imitation:
             mask = expert.optimal_actions(env.position, env.elapsed_steps)
             frames.append(frame)
             masks.append(mask)
-            if targeted:
-                region = env.obstacle_ahead_region()
-                regions.append(region if region is not None else (np.nan,) * 4)
+            if targeted:  # the region the env reports with this frame, NaNs where there is none
+                if self.spec.placement_target not in info:
+                    raise CeilingError(f"placement target {self.spec.placement_target!r}: the env's info has no such "
+                                       "key (the UAV env reports it for its default camera only)")
+                regions.append(info[self.spec.placement_target])
             with th.no_grad():
                 out, state = self.q_net.unroll(th.as_tensor(frame, device=self.device)[None, None], state)
             learner = int(self.q_net.q_values(out[:, 0]).argmax(dim=1).item())
