@@ -207,6 +207,12 @@ STUDIES: dict[str, list[StudyEntry]] = {
                    "agdqn", overrides={"glimpse_diagnostics": True, "placement_target_coef": 1.0,
                                        "policy_kwargs": {"remedies": ["saliency", "centre"],
                                                          "glimpse_kwargs": {"placement_target_bottom_up": True}}}),
+        # The obstacle ahead hardly moves in the image, so a static bump met its target (round 6): the nearest
+        # obstacle in view sweeps across the frame as the drone passes obstacles, so meeting it takes following.
+        StudyEntry("saliency_target_nearest_centre", "AG-DQN, saliency placement taught the nearest obstacle in view",
+                   "agdqn", overrides={"glimpse_diagnostics": True, "placement_target_coef": 1.0,
+                                       "placement_target": "nearest_obstacle",
+                                       "policy_kwargs": {"remedies": ["saliency", "centre"]}}),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
