@@ -10,6 +10,8 @@ much could a glimpse that does move at all? Per run, over greedy episodes on uns
 
 Then, for the same episodes, the std of the region's own centre across episodes at the same step: what a glimpse
 that tracked the obstacle ahead exactly would show, in x and as the issue's spread (the mean over both axes).
+``--target nearest_obstacle`` measures against the nearest obstacle in view instead (``info["nearest_obstacle"]``,
+the target of ``AGDQN(placement_target="nearest_obstacle")``).
 
     python docs/results/remedies/target_probe.py docs/results/remedies/runs/saliency_target_centre/seed_*
 
@@ -32,7 +34,9 @@ from sb3_agdqn import AGDQN  # noqa: E402
 from sb3_agdqn.nets.agdqn.placement import region_bins  # noqa: E402
 
 
-def fly(model: AGDQN, env: gym.Env, seed: int) -> list[tuple[float, np.ndarray, float, float]]:
+def fly(
+    model: AGDQN, env: gym.Env, seed: int, target: str = "obstacle_ahead"
+) -> list[tuple[float, np.ndarray, float, float]]:
     """Per step of one greedy episode: (targeted glimpse's x, the region, the map's mass on it, its entropy)."""
     q_net, encoder = model.q_net, model.q_net.encoder
     centres_x, centres_y = encoder.placement_bin_centres()
@@ -40,7 +44,7 @@ def fly(model: AGDQN, env: gym.Env, seed: int) -> list[tuple[float, np.ndarray, 
     state, steps, done = q_net.initial_state(1), [], False
     model.policy.set_training_mode(True)  # the encoder keeps its maps only in training passes (no noise here)
     while not done:
-        region = info["obstacle_ahead"]
+        region = info[target]
         frame = th.as_tensor(obs.transpose(2, 0, 1).copy())[None, None]
         encoder.record_placement_maps = True
         out, state = q_net.unroll(frame, state)
@@ -67,6 +71,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("runs", nargs="+", type=Path)
     parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--target", default="obstacle_ahead", choices=("obstacle_ahead", "nearest_obstacle"),
+                        help="the info region to measure against")
     args = parser.parse_args()
     th.set_num_threads(1)
     print("| run | mass on the region | corr(x, region centre) | x spread (px) | entropy (nats) | "
@@ -79,7 +85,7 @@ def main() -> None:
         half_width = spec_width(env) / 2
         xs, regions_x, masses, pairs, entropies = {}, {}, [], [], []
         for episode in range(args.episodes):
-            for t, (x, region, mass, entropy) in enumerate(fly(model, env, episode)):
+            for t, (x, region, mass, entropy) in enumerate(fly(model, env, episode, args.target)):
                 xs.setdefault(t, []).append(x)
                 entropies.append(entropy)
                 if np.isfinite(region).all():
