@@ -60,6 +60,8 @@ def test_recorder_reports_coverage_of_the_obstacle_ahead_and_logs_it() -> None:
     # A fixed glimpse on the image centre: the flight line, so every obstacle ahead at flight altitude is seen.
     assert usage["centre_seen"] == 1.0 and usage["spread_px"] == 0.0
     assert 0 < usage["obstacle_ahead"] <= 1 and usage["covers_obstacle_ahead"] == 1.0
+    # The nearest obstacle in view is often beside the flight line: a centred glimpse misses some of them.
+    assert 0 < usage["covers_nearest_obstacle"] < 1
     model.set_logger(configure(None, []))
     record_glimpse_usage(model.logger, usage)
     assert model.logger.name_to_value["glimpse/covers_obstacle_ahead"] == 1.0
@@ -72,6 +74,7 @@ def test_a_chase_camera_gives_nan_not_an_error() -> None:
                   policy_kwargs=dict(n_glimpses=4, glimpse_size=16, paper=True))
     usage = glimpse_usage(model, env, 1)
     assert usage is not None and np.isnan(usage["covers_obstacle_ahead"]) and np.isnan(usage["obstacle_ahead"])
+    assert np.isnan(usage["covers_nearest_obstacle"])
     assert usage["centre_seen"] == 0.0  # the rest is still measured (the paper's 2x2 grid misses the centre)
 
 

@@ -22,7 +22,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_agdqn.common.evaluation import evaluate_episodes
-from sb3_agdqn.common.uav import OBSTACLE_AHEAD_METHOD
+from sb3_agdqn.common.uav import NEAREST_OBSTACLE_METHOD, OBSTACLE_AHEAD_METHOD
 
 Region = tuple[float, float, float, float]
 
@@ -56,21 +56,27 @@ class GlimpseUsageRecorder:
         self.padding: list[float] = []
         self.moved: list[float] = []
         self.ahead: list[bool] = []  # per step with an obstacle ahead: did a glimpse box overlap it
+        self.nearest: list[bool] = []  # the same for the nearest obstacle in view
         self.steps_ahead_known = 0
         self.supported = True
         self._t = 0
-        self._next_region: Region | None = None
+        self._next_regions: tuple[Region | None, Region | None] = (None, None)
         self._next_known = False
 
-    def _region(self, at_start: bool) -> tuple[Region | None, bool]:
-        """The obstacle-ahead region of the env's current frame (or its episode's first) and whether it is known."""
+    def _regions(self, at_start: bool) -> tuple[tuple[Region | None, Region | None], bool]:
+        """
+        The obstacle-ahead and nearest-obstacle regions of the env's current frame (or its episode's first) and
+        whether they are known.
+        """
         if not self.supported:
-            return None, False
+            return (None, None), False
         try:
-            return self.env.env_method(OBSTACLE_AHEAD_METHOD, at_start=at_start, indices=[0])[0], True
+            ahead, nearest = (self.env.env_method(method, at_start=at_start, indices=[0])[0]
+                              for method in (OBSTACLE_AHEAD_METHOD, NEAREST_OBSTACLE_METHOD))
+            return (ahead, nearest), True
         except (AttributeError, ValueError):
             self.supported = False  # not the UAV env, or a camera the geometry does not model
-            return None, False
+            return (None, None), False
 
     def __call__(self, step: dict[str, Any]) -> None:
         start = bool(step["episode_starts"][0])
@@ -91,15 +97,16 @@ class GlimpseUsageRecorder:
         self._previous_used = used
         # The region of the frame this step saw: asked after the previous step (the env has moved on since), or,
         # on the evaluation's first step, from the episode's start (unknown if that episode already ended).
-        region, known = self._next_region, self._next_known
+        regions, known = self._next_regions, self._next_known
         if not known and start and not done:
-            region, known = self._region(at_start=True)
+            regions, known = self._regions(at_start=True)
         if known:
             self.steps_ahead_known += 1
-            if region is not None:
-                self.ahead.append(self._overlaps(used, region))
+            for region, seen in zip(regions, (self.ahead, self.nearest)):
+                if region is not None:
+                    seen.append(self._overlaps(used, region))
         # After an episode end the VecEnv has reset: the env's frame is the next episode's first.
-        self._next_region, self._next_known = self._region(at_start=False)
+        self._next_regions, self._next_known = self._regions(at_start=False)
         self._t += 1
 
     def _overlaps(self, used: np.ndarray, region: Region) -> bool:
@@ -115,7 +122,8 @@ class GlimpseUsageRecorder:
             ~0 means the placement ignores the images), ``moved_px`` (mean distance a glimpse moves per step),
             ``covers_obstacle_ahead`` (share of the steps with an obstacle ahead, the one a forward flight would
             hit, on which a glimpse box overlaps its front face at flight altitude; NaN where the env cannot
-            tell) and ``obstacle_ahead`` (share of steps with such an obstacle)
+            tell), ``obstacle_ahead`` (share of steps with such an obstacle), and ``covers_nearest_obstacle`` (the
+            same as ``covers_obstacle_ahead`` for the nearest obstacle in view, on the steps with one in view)
         """
         nan = float("nan")
         known = self.supported and self.steps_ahead_known > 0
@@ -127,6 +135,7 @@ class GlimpseUsageRecorder:
             moved_px=float(np.mean(self.moved)) if self.moved else nan,
             covers_obstacle_ahead=float(np.mean(self.ahead)) if self.supported and self.ahead else nan,
             obstacle_ahead=len(self.ahead) / self.steps_ahead_known if known else nan,
+            covers_nearest_obstacle=float(np.mean(self.nearest)) if self.supported and self.nearest else nan,
         )
 
 

@@ -32,6 +32,7 @@ __all__ = [
     "INFO_NEAREST_OBSTACLE",
     "INFO_OBSTACLE_AHEAD",
     "INFO_SUCCESS",
+    "NEAREST_OBSTACLE_METHOD",
     "OBSTACLE_AHEAD_METHOD",
     "PLACEMENT_TARGETS",
     "SPLITS",
@@ -47,6 +48,8 @@ __all__ = [
 FORWARD_ACTION = FORWARD
 # The UAV env's method giving the image region of the obstacle a forward flight would hit (uav_env.view).
 OBSTACLE_AHEAD_METHOD = "obstacle_ahead_region"
+# ... and of the nearest obstacle in view.
+NEAREST_OBSTACLE_METHOD = "nearest_obstacle_region"
 # The info keys a placement target can name (AGDQN's placement_target): image regions the UAV env reports per frame.
 PLACEMENT_TARGETS = (INFO_OBSTACLE_AHEAD, INFO_NEAREST_OBSTACLE)
 

@@ -392,19 +392,21 @@ def summarize(out_dir: Path) -> dict[str, Any]:
                          "iterations": groups[encoder][0]["spec"]["iterations"],
                          "time_s": float(np.median([r["train_time_s"] for r in groups[encoder]])),
                          **_mean_final(groups[encoder], ("glimpse_spread_px", "glimpse_covers_obstacle_ahead",
+                                                         "glimpse_covers_nearest_obstacle",
                                                          "placement_target_mass"))}
     summary = {"env_kwargs": json.loads(envs.pop()), "encoders": rows}
     write_json(out_dir / "summary.json", summary)
     lines = [f"Imitation ceiling, env kwargs {summary['env_kwargs']}", "",
              "| encoder | final success (mean [95% CI]) | per seed | DAgger iterations | labelled states "
-             "| time per run | glimpse spread (px) | covers the obstacle ahead | target mass |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "| time per run | glimpse spread (px) | covers the obstacle ahead | covers the nearest | target mass |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for row in rows.values():
         lines.append(f"| {row['label']} | {row['mean']:.2f} [{row['ci95'][0]:.2f}, {row['ci95'][1]:.2f}] | "
                      f"{', '.join(f'{s:.2f}' for s in row['success'])} | {row['iterations']} | "
                      f"{row['labelled_states']} | {row['time_s']:.0f} s | "
                      f"{_cell(row.get('glimpse_spread_px'), '.1f')} | "
                      f"{_cell(row.get('glimpse_covers_obstacle_ahead'), '.0%')} | "
+                     f"{_cell(row.get('glimpse_covers_nearest_obstacle'), '.0%')} | "
                      f"{_cell(row.get('placement_target_mass'), '.2f')} |")
     lines += ["", "Glimpse columns (AG-DQN; - where not measured): over the final test's episodes, as the studies' "
               "`failures` reports them. Target mass: the placement target's probability on the obstacle ahead, "

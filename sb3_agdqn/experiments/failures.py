@@ -146,14 +146,17 @@ def failures_markdown(result: dict[str, Any]) -> str:
             "*moved*, mean distance a glimpse moves per step (pixels); *covers ahead*, share of the steps with an "
             "obstacle ahead (the first one a forward flight would hit) on which a glimpse box overlaps its front "
             "face at flight altitude (- where the env cannot tell: another camera than the default); *ahead*, share "
-            "of steps with such an obstacle.",
+            "of steps with such an obstacle; *covers nearest*, the same for the nearest obstacle in view.",
             "",
-            "| run | success | centre seen | padding | spread (px) | moved (px) | covers ahead | ahead |",
-            "|---|---|---|---|---|---|---|---|",
+            "| run | success | centre seen | padding | spread (px) | moved (px) | covers ahead | ahead "
+            "| covers nearest |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         for run, usage in result["glimpses"].items():
             success = result["runs"][run]["success"] / result["episodes"]
             covers, ahead = usage.get("covers_obstacle_ahead", nan), usage.get("obstacle_ahead", nan)
+            nearest = usage.get("covers_nearest_obstacle", nan)  # failures.json files before session 12 lack it
             lines.append(f"| {run} | {success:.0%} | {usage['centre_seen']:.0%} | {usage['padding']:.0%} | "
-                         f"{usage['spread_px']:.1f} | {usage['moved_px']:.1f} | {_share(covers)} | {_share(ahead)} |")
+                         f"{usage['spread_px']:.1f} | {usage['moved_px']:.1f} | {_share(covers)} | {_share(ahead)} | "
+                         f"{_share(nearest)} |")
     return "\n".join(lines) + "\n"
