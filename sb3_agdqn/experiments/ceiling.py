@@ -122,7 +122,7 @@ def make_policy(encoder: str, observation_space: gym.Space, action_space: gym.Sp
 class Episode:
     """
     Frames ``(T, C, H, W)`` uint8 and optimal-action masks ``(T, n_actions)`` of one flown episode, and with the
-    placement target the obstacle-ahead region of each frame ``(T, 4)`` (NaNs where there is none).
+    placement target the region the env reports for each frame ``(T, 4)`` (NaNs where there is none).
     """
 
     frames: np.ndarray
