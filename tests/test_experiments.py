@@ -148,7 +148,8 @@ def test_remedies_and_ablations_studies_select_their_switches():
                               "saliency_where_centre", "saliency_retina_centre", "saliency_sharp_centre",
                               "saliency_centre_g8", "saliency_reinforce_centre", "saliency_target_centre",
                               "saliency_target_lr_centre", "saliency_detach_centre",
-                              "saliency_target_bottom_up_centre", "saliency_target_nearest_centre"]
+                              "saliency_target_bottom_up_centre", "saliency_target_nearest_centre",
+                              "saliency_target_nearest_bottom_up_centre"]
     assert all(spec.hyperparams["glimpse_diagnostics"] is True for spec in remedies.values())
     kwargs = {name: spec.hyperparams["policy_kwargs"] for name, spec in remedies.items()}
     # The paper's network is named (the policy's default has remedies); the spec pins every entry's remedies.
@@ -176,6 +177,9 @@ def test_remedies_and_ablations_studies_select_their_switches():
     assert kwargs["saliency_detach_centre"]["remedies"] == ["saliency", "detach", "centre"]
     assert remedies["saliency_target_nearest_centre"].hyperparams["placement_target"] == "nearest_obstacle"
     assert "placement_target" not in remedies["saliency_target_centre"].hyperparams
+    nearest_bottom_up = remedies["saliency_target_nearest_bottom_up_centre"]
+    assert nearest_bottom_up.hyperparams["placement_target"] == "nearest_obstacle"
+    assert kwargs["saliency_target_nearest_bottom_up_centre"]["glimpse_kwargs"] == {"placement_target_bottom_up": True}
     assert kwargs["saliency_centre_g8"]["glimpse_size"] == kwargs["saliency_centre"]["glimpse_size"] == 16
     assert kwargs["all"]["n_glimpses"] == kwargs["agdqn"]["n_glimpses"]  # merged into the config's kwargs
     ablations = {s.name: s for s in build_specs("ablations", seeds=[0])}

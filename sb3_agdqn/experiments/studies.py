@@ -213,6 +213,14 @@ STUDIES: dict[str, list[StudyEntry]] = {
                    "agdqn", overrides={"glimpse_diagnostics": True, "placement_target_coef": 1.0,
                                        "placement_target": "nearest_obstacle",
                                        "policy_kwargs": {"remedies": ["saliency", "centre"]}}),
+        # That target made the map follow the obstacles but cost success (round 8): its gradient reached the memory
+        # through the top-down map. Supervise the frame's part of the map alone.
+        StudyEntry("saliency_target_nearest_bottom_up_centre",
+                   "AG-DQN, the frame's saliency taught the nearest obstacle", "agdqn",
+                   overrides={"glimpse_diagnostics": True, "placement_target_coef": 1.0,
+                              "placement_target": "nearest_obstacle",
+                              "policy_kwargs": {"remedies": ["saliency", "centre"],
+                                                "glimpse_kwargs": {"placement_target_bottom_up": True}}}),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
