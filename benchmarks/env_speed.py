@@ -198,7 +198,8 @@ def main() -> None:
     if args.info_cost:
         with_info, without = info_cost(40 if args.quick else 400)
         print(f"64 px, 4 obstacles, fov 120, always forward: {with_info:.3f} ms per env step with "
-              f"info['obstacle_ahead'] and info['nearest_obstacle'], {without:.3f} ms without; ratio {with_info / without:.3f} "
+              f"info['obstacle_ahead'] and info['nearest_obstacle'], {without:.3f} ms without; "
+              f"ratio {with_info / without:.3f} "
               f"(medians of 10 interleaved blocks)")
         return
     if args.dqn_calibration is not None:

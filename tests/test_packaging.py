@@ -44,3 +44,25 @@ def test_all_includes_every_extra(project):
 def test_torch_floor_is_stable_baselines3s(project):
     sb3_requirements = requires("stable-baselines3") or []
     assert _torch_floor(project["dependencies"]) == _torch_floor(sb3_requirements)
+
+
+ROOT = PYPROJECT.parent
+
+
+def _readme_test_command() -> str:
+    line = next(line for line in (ROOT / "README.md").read_text().splitlines()
+                if line.startswith(". .venv/bin/activate && ") and "pytest" in line)
+    return line.removeprefix(". .venv/bin/activate && ")
+
+
+def test_ci_runs_the_readmes_test_command_and_fails_when_it_fails():
+    """CI runs `set -euo pipefail`, which ignores a failure inside an `&&` list: the line must exit on it."""
+    import subprocess
+
+    command = _readme_test_command()
+    lines = [line for line in (ROOT / ".ci" / "run").read_text().splitlines() if line.startswith(command)]
+    assert len(lines) == 1, "`.ci/run` must run the README's test command exactly once"
+    for failing in ("false && true && true", "true && false && true", "true && true && false"):
+        script = "set -euo pipefail\n" + lines[0].replace(command, failing, 1) + "\necho reached\n"
+        done = subprocess.run(["bash", "-c", script], capture_output=True, text=True, check=False)
+        assert done.returncode != 0 and "reached" not in done.stdout, (failing, done.stdout)
