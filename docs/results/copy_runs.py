@@ -12,6 +12,7 @@ import json
 import shutil
 from pathlib import Path
 
+from sb3_agdqn.experiments.runs import GITIGNORE
 from sb3_agdqn.experiments.studies import build_specs
 
 COPIED = ("curve.csv", "evaluations.npz", "final.json", "glimpses.csv", "model.zip")
@@ -43,6 +44,9 @@ def main() -> None:
             raise SystemExit(f"{source}: the spec differs from {args.study}/{args.entry}'s in {different}")
         target = args.out / "runs" / spec.name / f"seed_{spec.seed}"
         target.mkdir(parents=True, exist_ok=True)
+        ignore = args.out / "runs" / ".gitignore"  # as the runner writes it: models stay out of git
+        if not ignore.exists():
+            ignore.write_text(GITIGNORE)
         for name in COPIED:
             if (source / name).is_file():
                 shutil.copy2(source / name, target / name)
