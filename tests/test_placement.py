@@ -14,7 +14,9 @@ from sb3_agdqn import AGDQN
 from sb3_agdqn.nets.agdqn.placement import (
     placement_reinforce_loss,
     placement_target_loss,
+    recording_placement_maps,
     region_bins,
+    supports_placement_target,
     take_placement_log_probs,
     take_placement_maps,
 )
@@ -349,3 +351,22 @@ def test_bad_bottom_up_switches_are_named(kwargs: dict, message: str) -> None:
     remedies = tuple(kwargs.pop("remedies", DEFAULT))
     with pytest.raises(ValueError, match=f"`placement_target_bottom_up.*{message}"):
         make_policy(remedies, glimpse_kwargs=kwargs)
+
+
+def test_recording_placement_maps_drops_old_maps_and_always_switches_recording_off() -> None:
+    model = make_uav_model()
+    encoder = model.q_net.encoder
+    assert supports_placement_target(encoder) and not supports_placement_target(object())
+    assert not supports_placement_target(make_uav_model(coef=0.0, remedies=("centre",)).q_net.encoder)
+    frames = th.zeros((2, 1, *model.policy.observation_space.shape), dtype=th.uint8)
+    model.policy.set_training_mode(True)
+    with recording_placement_maps(encoder):
+        model.q_net.unroll_frames(model.q_net.preprocess(frames), model.q_net.initial_state(2))
+    assert take_placement_maps(encoder).shape[:2] == (2, 1)
+    with recording_placement_maps(encoder):
+        model.q_net.unroll_frames(model.q_net.preprocess(frames), model.q_net.initial_state(2))
+        with pytest.raises(RuntimeError), recording_placement_maps(encoder):  # earlier maps dropped on entry
+            raise RuntimeError
+    assert not encoder.record_placement_maps and take_placement_maps(encoder) is None
+    with recording_placement_maps(encoder, enabled=False):
+        assert not encoder.record_placement_maps

@@ -35,6 +35,8 @@ from sb3_agdqn.nets.agdqn.placement import (
     check_non_negative,
     placement_reinforce_loss,
     placement_target_loss,
+    recording_placement_maps,
+    supports_placement_target,
     take_placement_log_probs,
     take_placement_maps,
 )
@@ -296,14 +298,11 @@ class AGDQN(DQN):
         stores_state = self.policy.is_recurrent and self.start_state == "stored"
         target_kwargs: dict[str, Any] = {}
         if getattr(self, "placement_target_coef", 0.0) > 0:
-            encoder = getattr(self.policy.q_net, "encoder", None)
-            try:
-                encoder.placement_bin_centres()  # type: ignore[union-attr]
-            except (AttributeError, ValueError):
+            if not supports_placement_target(getattr(self.policy.q_net, "encoder", None)):
                 raise ValueError(
                     "`placement_target_coef` > 0 needs the AG-DQN policy with the remedy 'saliency' (placement maps "
                     "to supervise); use 0 for other policies"
-                ) from None
+                )
             target_kwargs = dict(observation_info_key=self._placement_target_key(), observation_info_shape=(4,))
         return buffer_class(
             self.buffer_size,
@@ -553,14 +552,8 @@ class AGDQN(DQN):
         encoder: Any = self.q_net.encoder  # the glimpse attributes are AG-DQN's (duck-typed, as the diagnostics)
         take_placement_log_probs(encoder)  # drop placements sampled outside a loss (a user's forward)
         targets_placement = getattr(self, "placement_target_coef", 0.0) > 0
-        if targets_placement:
-            take_placement_maps(encoder)
-            encoder.record_placement_maps = True
-        try:
+        with recording_placement_maps(encoder, targets_placement):
             online_out, online_end = self.q_net.unroll_frames(frames[:, :steps], online_state, actions)
-        finally:
-            if targets_placement:
-                encoder.record_placement_maps = False
         placement_log_probs = take_placement_log_probs(encoder)
         with th.no_grad():
             returns, bootstrap_index, bootstrap_discount = n_step_targets(

@@ -13,8 +13,6 @@ from this observation with a perfect teacher: an upper reference for what RL sho
 
 import json
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, cast
@@ -40,6 +38,8 @@ from sb3_agdqn.nets.agdqn.placement import (
     check_non_negative,
     placement_reinforce_loss,
     placement_target_loss,
+    recording_placement_maps,
+    supports_placement_target,
     take_placement_log_probs,
     take_placement_maps,
 )
@@ -157,14 +157,11 @@ class Imitation:
                 "the ceiling's imitation learner does not feed the previous action: drop `previous_action` from "
                 "the policy overrides"
             )
-        if spec.placement_target_coef > 0:
-            try:
-                self.q_net.encoder.placement_bin_centres()  # type: ignore[operator]
-            except (AttributeError, ValueError):
-                raise CeilingError(
-                    "placement_target_coef > 0 needs the agdqn encoder with the remedy 'saliency' (placement maps "
-                    "to supervise)"
-                ) from None
+        if spec.placement_target_coef > 0 and not supports_placement_target(self.q_net.encoder):
+            raise CeilingError(
+                "placement_target_coef > 0 needs the agdqn encoder with the remedy 'saliency' (placement maps to "
+                "supervise)"
+            )
         self.optimizer = th.optim.Adam(self.q_net.parameters(), lr=spec.learning_rate)
         self.rng = np.random.default_rng(spec.seed)
         self.dataset: list[Episode] = []
@@ -217,7 +214,7 @@ class Imitation:
             frames_t = th.as_tensor(frames, device=self.device)
             opt = th.as_tensor(optimal, device=self.device)
             mask = th.as_tensor(valid, device=self.device)
-            with self._recording_placement_maps():
+            with recording_placement_maps(self.q_net.encoder, self.spec.placement_target_coef > 0):
                 step_losses = self._step_losses(frames_t, opt, mask)
             loss = step_losses.sum() / mask.sum()
             if self.spec.placement_target_coef > 0:
@@ -237,20 +234,6 @@ class Imitation:
             losses.append(float(loss.detach()))
         self.target_mass = float(np.nanmean(masses[-50:])) if masses and np.isfinite(masses[-50:]).any() else None
         return float(np.mean(losses[-50:]))
-
-    @contextmanager
-    def _recording_placement_maps(self) -> Iterator[None]:
-        """With the placement target, the encoder keeps the targeted glimpse's maps of the pass inside."""
-        encoder: Any = self.q_net.encoder
-        if self.spec.placement_target_coef <= 0:
-            yield
-            return
-        take_placement_maps(encoder)  # drop maps of earlier passes
-        encoder.record_placement_maps = True
-        try:
-            yield
-        finally:
-            encoder.record_placement_maps = False
 
     def _placement_target(self, batch: list[Episode], steps: int, mask: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """The placement target's loss on the maps the last pass recorded, and their mass on the regions."""

@@ -22,6 +22,9 @@ depend on the scale of the loss (Huber TD errors, cross-entropy).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
 
 import torch as th
 
@@ -133,3 +136,29 @@ def take_placement_maps(encoder: object) -> th.Tensor | None:
     """The targeted glimpse's ``(B, T, s, s)`` maps an encoder recorded since the last call, or ``None``."""
     take = getattr(encoder, "take_placement_maps", None)
     return take() if take is not None else None
+
+
+def supports_placement_target(encoder: object) -> bool:
+    """Whether an encoder has placement maps a target can supervise (AG-DQN with the remedy "saliency")."""
+    try:
+        encoder.placement_bin_centres()  # type: ignore[attr-defined]
+    except (AttributeError, ValueError):
+        return False
+    return True
+
+
+@contextmanager
+def recording_placement_maps(encoder: Any, enabled: bool = True) -> Iterator[None]:
+    """
+    Within, the encoder keeps the targeted glimpse's maps of its training passes (read them with
+    :func:`take_placement_maps`); maps recorded before are dropped. ``enabled=False`` does nothing.
+    """
+    if not enabled:
+        yield
+        return
+    take_placement_maps(encoder)
+    encoder.record_placement_maps = True
+    try:
+        yield
+    finally:
+        encoder.record_placement_maps = False
