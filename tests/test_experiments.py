@@ -149,7 +149,7 @@ def test_remedies_and_ablations_studies_select_their_switches():
                               "saliency_centre_g8", "saliency_reinforce_centre", "saliency_target_centre",
                               "saliency_target_lr_centre", "saliency_detach_centre",
                               "saliency_target_bottom_up_centre", "saliency_target_nearest_centre",
-                              "saliency_target_nearest_bottom_up_centre"]
+                              "saliency_target_nearest_bottom_up_centre", "saliency_slots_centre"]
     assert all(spec.hyperparams["glimpse_diagnostics"] is True for spec in remedies.values())
     kwargs = {name: spec.hyperparams["policy_kwargs"] for name, spec in remedies.items()}
     # The paper's network is named (the policy's default has remedies); the spec pins every entry's remedies.
@@ -164,6 +164,7 @@ def test_remedies_and_ablations_studies_select_their_switches():
     assert kwargs["where_centre"]["remedies"] == ["where", "centre"]
     assert kwargs["saliency_where_centre"]["remedies"] == ["saliency", "where", "centre"]
     assert kwargs["saliency_retina_centre"]["remedies"] == ["saliency", "retina", "centre"]
+    assert kwargs["saliency_slots_centre"]["remedies"] == ["saliency", "slots", "centre"]
     assert kwargs["saliency_sharp_centre"]["glimpse_kwargs"]["saliency_gain"] == 3.0
     assert kwargs["saliency_centre_g8"]["n_glimpses"] == 8
     assert kwargs["saliency_reinforce_centre"]["glimpse_kwargs"]["placement_noise"] == 0.2

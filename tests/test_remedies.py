@@ -271,15 +271,66 @@ def test_where_with_detach_leaves_the_locations_only_the_sampler_gradient() -> N
     assert grads["grad_sampler"] > 0 and grads["grad_gating"] > 0
 
 
+# -------------------------------------------------------------------------------------------- (h) slots
+def test_slots_keep_which_glimpse_saw_what_beside_the_pooled_context() -> None:
+    from sb3_agdqn.nets.agdqn.attention import GlimpseAttention
+
+    th.manual_seed(0)
+    features, h_prev = th.randn(2, K, 16), th.randn(2, 32)
+    swapped = features[:, [1, 0, 3, 2]]  # the same features, seen by the mirrored glimpses
+    for use_attention in (True, False):
+        paper = GlimpseAttention(16, 32, embed_dim=16, n_heads=2, use_attention=use_attention)
+        slotted = GlimpseAttention(16, 32, embed_dim=16, n_heads=2, use_attention=use_attention, slots=K)
+        slotted.load_state_dict(paper.state_dict())  # no parameter of its own: the same weights
+        with th.no_grad():
+            pooled, weights = paper(features, h_prev)
+            context, slotted_weights = slotted(features, h_prev)
+            context_swapped, _ = slotted(swapped, h_prev)
+        assert slotted.context_dim == 16 * (1 + K) and context.shape == (2, slotted.context_dim)
+        th.testing.assert_close(context[:, :16], pooled)  # the paper's context comes first, unchanged
+        th.testing.assert_close(slotted_weights, weights)
+        tokens = slotted.reduction(th.cat([features, h_prev.unsqueeze(1).expand(2, K, 32)], dim=-1))
+        th.testing.assert_close(context[:, 16:], tokens.flatten(1))  # then token 1, ..., token K in order
+        th.testing.assert_close(context_swapped[:, :16], context[:, :16])
+        assert not th.allclose(context_swapped, context), "slots must tell left from right"
+
+
+def test_slots_size_the_gating_and_train() -> None:
+    policy = make_policy(("slots",))
+    encoder = policy.q_net.encoder
+    assert encoder.attention.context_dim == encoder.attention.embed_dim * (1 + K)
+    assert encoder.gating.context_dim == encoder.attention.context_dim
+    grads = location_grads(policy)
+    assert grads["grad_sampler"] > 0 and grads["grad_gating"] > 0
+    assert make_policy(("slots",)).q_net.encoder.gating.context_dim != make_policy().q_net.encoder.gating.context_dim
+
+
+@pytest.mark.parametrize("slots", [-1, 1.5, True, "4"])
+def test_bad_slots_values_are_refused(slots: object) -> None:
+    from sb3_agdqn.nets.agdqn.attention import GlimpseAttention
+
+    with pytest.raises(ValueError, match="`slots` must be an integer >= 0"):
+        GlimpseAttention(16, 32, embed_dim=16, n_heads=2, slots=slots)  # type: ignore[arg-type]
+
+
+def test_slots_refuse_another_number_of_glimpses() -> None:
+    from sb3_agdqn.nets.agdqn.attention import GlimpseAttention
+
+    attention = GlimpseAttention(16, 32, embed_dim=16, n_heads=2, slots=K)
+    with pytest.raises(ValueError, match="built for 4 glimpses, got 3"):
+        attention(th.randn(2, 3, 16), th.randn(2, 32))
+
+
 # --------------------------------------------------------------------------------------- save and load
 @pytest.mark.parametrize(
     "policy",
     [dict(remedies=("detach",)), dict(remedies=("gist",)), dict(remedies=("centre",)), dict(remedies=("retina",)),
-     dict(remedies=("where", "centre")),
+     dict(remedies=("where", "centre")), dict(remedies=("saliency", "slots", "centre")),
      dict(emission_lr_multiplier=5.0), dict(remedies=PAPER_SUITE, emission_lr_multiplier=5.0,
                                              glimpse_kwargs={"gist_to_gating": True}),
      dict(remedies=("gist", "detach"), glimpse_kwargs={"gist_timing": "current"})],
-    ids=["detach", "gist", "centre", "retina", "where_centre", "emission_lr", "all", "gist_current"],
+    ids=["detach", "gist", "centre", "retina", "where_centre", "saliency_slots_centre", "emission_lr", "all",
+         "gist_current"],
 )
 def test_save_load_round_trip_with_each_switch(tmp_path, policy: dict) -> None:
     remedies = tuple(policy.pop("remedies", ()))

@@ -221,6 +221,10 @@ STUDIES: dict[str, list[StudyEntry]] = {
                               "placement_target": "nearest_obstacle",
                               "policy_kwargs": {"remedies": ["saliency", "centre"],
                                                 "glimpse_kwargs": {"placement_target_bottom_up": True}}}),
+        # Even under a perfect teacher the default network stops at 0.84 (docs/results/ceiling), where DRQN reaches
+        # 0.96: its context pools the glimpses, so it cannot say which one saw the obstacle. Keep them apart.
+        _remedy("saliency_slots_centre", "AG-DQN, saliency placement, glimpse tokens kept apart, centre layout",
+                remedies=["saliency", "slots", "centre"]),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),

@@ -26,6 +26,8 @@ Remedies of issue 16 (``remedies=(...)``; the default ``()`` is the paper's netw
               state's ``locations`` hold the step's own glimpses, as with ``gist_timing="current"``
     "where"   each glimpse's attention token embeds its location (RAM's what + where): the context then says
               where the agent saw what; the paper's tokens, pooled over the glimpses, do not
+    "slots"   the K glimpse tokens, in glimpse order, are concatenated after the pooled context, so the context
+              keeps which glimpse saw what (as a CNN's flatten keeps its cells)
 
 ``placement_noise=sigma > 0`` (any emitter; not in the paper): while the encoder trains with gradient, each step's
 glimpses are cut at ``L_t + sigma * eps`` and the log-density of the offsets is kept for a REINFORCE loss
@@ -93,7 +95,7 @@ class GlimpseStateWithoutLSTM2(NamedTuple):
 
 
 # The remedies of issue 16, by name (docs/architecture.md, "Remedies (issue 16)").
-REMEDIES = ("detach", "gist", "centre", "retina", "saliency", "where")
+REMEDIES = ("detach", "gist", "centre", "retina", "saliency", "where", "slots")
 GIST_TIMINGS = ("next", "current")
 
 
@@ -290,11 +292,11 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         )
         self.attention = GlimpseAttention(
             glimpse_features_dim, hidden_dim, embed_dim=attention_dim, n_heads=n_heads, use_attention=use_attention,
-            use_locations="where" in remedies,
+            use_locations="where" in remedies, slots=n_glimpses if "slots" in remedies else 0,
         )
         gist_in_gating = gist_dim if gist_to_gating else 0
         self.gating = GatingMechanism(
-            attention_dim + gist_in_gating,
+            self.attention.context_dim + gist_in_gating,
             n_glimpses,
             hidden_dim=gating_hidden_dim,
             out_dim=features_dim,
