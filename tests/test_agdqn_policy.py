@@ -202,7 +202,7 @@ def test_table2_settings_build_and_act_at_227(glimpse_size: int, n_glimpses: int
 
 
 # ---------------------------------------------------------------------------------------------- ablations
-@pytest.mark.parametrize("switch", ["use_attention", "use_gating", "use_emission"])
+@pytest.mark.parametrize("switch", ["use_attention", "use_gating", "use_emission", "use_location_stream"])
 def test_ablation_switch_changes_the_computation(switch: str) -> None:
     obs = random_obs(image_space(), 2, 3)
     outputs = {}
@@ -227,7 +227,8 @@ def test_without_second_lstm_the_state_has_no_h2_c2() -> None:
     assert [s.shape for s in state] == [(1, H1), (1, H1), (1, K, 2)]
 
 
-@pytest.mark.parametrize("switch", ["use_attention", "use_gating", "use_emission", "use_second_lstm"])
+@pytest.mark.parametrize("switch", ["use_attention", "use_gating", "use_emission", "use_second_lstm",
+                                    "use_location_stream"])
 def test_ablation_still_learns(switch: str) -> None:
     kwargs = policy_kwargs_for("AGDQNPolicy")
     kwargs["glimpse_kwargs"][switch] = False

@@ -186,7 +186,8 @@ def test_remedies_and_ablations_studies_select_their_switches():
     ablations = {s.name: s for s in build_specs("ablations", seeds=[0])}
     switches = {name: spec.hyperparams["policy_kwargs"].get("glimpse_kwargs", {}) for name, spec in ablations.items()}
     assert switches == {"agdqn": {}, "no_attention": {"use_attention": False}, "no_gating": {"use_gating": False},
-                        "no_emission": {"use_emission": False}, "no_lstm2": {"use_second_lstm": False}}
+                        "no_emission": {"use_emission": False}, "no_lstm2": {"use_second_lstm": False},
+                        "no_location_stream": {"use_location_stream": False}}
     remedies_of = {name: spec.hyperparams["policy_kwargs"]["remedies"] for name, spec in ablations.items()}
     without_saliency = [name for name in DEFAULT_REMEDIES if name != "saliency"]  # its emission is the one off
     assert remedies_of == {**{name: list(DEFAULT_REMEDIES) for name in ablations}, "no_emission": without_saliency}

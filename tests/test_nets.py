@@ -275,6 +275,18 @@ def test_gating() -> None:
         GatingMechanism(10, 0)
 
 
+def test_gating_without_its_location_stream_ignores_the_locations() -> None:
+    blind = GatingMechanism(context_dim=10, n_glimpses=4, hidden_dim=8, out_dim=12, use_location_stream=False)
+    context, loc = th.randn(3, 10), th.rand(3, 4, 2) * 2 - 1
+    g_t, gates = blind.gated(context, loc)
+    assert g_t.shape == (3, 12) and gates is None and blind.location_stream is None
+    th.testing.assert_close(blind(context, -loc), g_t)  # the locations no longer matter
+    gated_context, _ = blind.context_stream(context)
+    th.testing.assert_close(g_t, blind.final(gated_context))
+    with pytest.raises(ValueError, match="locations"):  # still checked
+        blind(context, th.rand(3, 5, 2))
+
+
 # ---------------------------------------------------------------- Emission Network
 
 

@@ -264,6 +264,11 @@ def test_where_tokens_tell_which_glimpse_saw_what_and_the_paper_tokens_cannot() 
         GlimpseAttention(16, 32, embed_dim=16, n_heads=2, use_locations=True)(features, h_prev)
 
 
+def test_without_the_location_stream_the_locations_get_the_sampler_gradient_alone() -> None:
+    grads = location_grads(make_policy(glimpse_kwargs={"use_location_stream": False}))
+    assert grads["grad_sampler"] > 0 and grads["grad_gating"] == 0.0
+
+
 def test_where_with_detach_leaves_the_locations_only_the_sampler_gradient() -> None:
     grads = location_grads(make_policy(("where", "detach")))
     assert grads["grad_sampler"] > 0 and grads["grad_gating"] == 0.0

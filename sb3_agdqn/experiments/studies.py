@@ -234,6 +234,9 @@ STUDIES: dict[str, list[StudyEntry]] = {
         # resolve to ["centre"]).
         _ablation("no_emission", "AG-DQN without emission (fixed glimpses)", "use_emission"),
         _ablation("no_lstm2", "AG-DQN without the second LSTM", "use_second_lstm"),
+        # Not in the paper: `detach` cut the locations' gradient into the gating and changed nothing (remedies,
+        # round 7); this cuts their value too, so they act only through the pixels they cut.
+        _ablation("no_location_stream", "AG-DQN without the gating's location stream", "use_location_stream"),
     ],
     "recipe": [
         # Levers against the 1-step config the study started from (n_steps 1, the zoo value before issue 15's

@@ -168,6 +168,8 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
     :param use_gating: ablation switch: False removes the sigmoid gates
     :param use_emission: ablation switch: False keeps the glimpses at the fixed initial layout
     :param use_second_lstm: ablation switch: False feeds the Emission Network from LSTM1 directly
+    :param use_location_stream: ablation switch (not in the paper): False drops the Gating Mechanism's location
+        stream, so the locations act only through the pixels they cut (and the "where" tokens)
     :param remedies: issue 16's remedies to switch on, names from :data:`REMEDIES`; ``()`` is the paper
     :param gist_size: remedy "gist": side of the pooled frame the Gist Network reads (at most the image side)
     :param gist_dim: remedy "gist": size of the gist vector
@@ -212,6 +214,7 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         use_gating: bool = True,
         use_emission: bool = True,
         use_second_lstm: bool = True,
+        use_location_stream: bool = True,
         remedies: Sequence[str] = (),
         gist_size: int = 16,
         gist_dim: int = 64,
@@ -301,6 +304,7 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
             hidden_dim=gating_hidden_dim,
             out_dim=features_dim,
             use_gating=use_gating,
+            use_location_stream=use_location_stream,
         )
         if "centre" in remedies:
             if glimpse_size >= min(height, width):
