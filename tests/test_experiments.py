@@ -395,10 +395,12 @@ def test_glimpse_usage_of_fixed_and_moving_glimpses(use_emission, paper):
     if not use_emission:
         # Fixed on the initial 2x2 grid (centres at +-0.5): 16-px glimpses on 64 px miss the centre, stay inside.
         # The default's centred layout (its remedies resolve to ["centre"] without emission) always sees it.
-        fixed = {key: usage[key] for key in ("centre_seen", "padding", "spread_px", "moved_px")}
-        assert fixed == dict(centre_seen=0.0 if paper else 1.0, padding=0.0, spread_px=0.0, moved_px=0.0)
+        fixed = {key: usage[key] for key in ("centre_seen", "padding", "spread_px", "widest_spread_px", "moved_px")}
+        assert fixed == dict(centre_seen=0.0 if paper else 1.0, padding=0.0, spread_px=0.0, widest_spread_px=0.0,
+                             moved_px=0.0)
     else:
         assert usage["moved_px"] > 0 and 0 <= usage["padding"] < 1 and 0 <= usage["centre_seen"] <= 1
+        assert usage["widest_spread_px"] >= usage["spread_px"]
     assert 0 <= usage["covers_obstacle_ahead"] <= 1 and 0 < usage["obstacle_ahead"] <= 1
     drqn = AGDQN("DRQNPolicy", make_train_env("UAVObstacleAvoidanceSmall-v0", env_kwargs, 1, 0), buffer_size=100)
     assert glimpse_usage(drqn, make_eval_env("UAVObstacleAvoidanceSmall-v0", env_kwargs, 0), 1) is None
@@ -408,15 +410,16 @@ def test_failures_markdown_shows_the_obstacle_ahead_columns():
     from sb3_agdqn.experiments.failures import failures_markdown
 
     counts = {name: 0 for name in EPISODE_OUTCOMES} | {"success": 5}
-    usage = dict(centre_seen=0.5, padding=0.1, spread_px=1.2, moved_px=2.0, covers_obstacle_ahead=0.25,
-                 obstacle_ahead=0.8)
+    usage = dict(centre_seen=0.5, padding=0.1, spread_px=1.2, widest_spread_px=3.4, moved_px=2.0,
+                 covers_obstacle_ahead=0.25, obstacle_ahead=0.8)
+    old = {key: value for key, value in usage.items() if key != "widest_spread_px"}  # a failures.json before it
     result = {"episodes": 10, "env_id": "UAVObstacleAvoidanceSmall-v0", "env_kwargs": {}, "rows": {},
               "runs": {"agdqn/seed_0": counts, "agdqn/seed_1": counts},
-              "glimpses": {"agdqn/seed_0": usage, "agdqn/seed_1": {**usage, "covers_obstacle_ahead": float("nan")}}}
+              "glimpses": {"agdqn/seed_0": usage, "agdqn/seed_1": {**old, "covers_obstacle_ahead": float("nan")}}}
     text = failures_markdown(result)
-    assert "| covers ahead | ahead |" in text
-    assert "| agdqn/seed_0 | 50% | 50% | 10% | 1.2 | 2.0 | 25% | 80% |" in text
-    assert "| agdqn/seed_1 | 50% | 50% | 10% | 1.2 | 2.0 | - | 80% |" in text
+    assert "| spread (px) | widest (px) | moved (px) | covers ahead | ahead |" in text
+    assert "| agdqn/seed_0 | 50% | 50% | 10% | 1.2 | 3.4 | 2.0 | 25% | 80% |" in text
+    assert "| agdqn/seed_1 | 50% | 50% | 10% | 1.2 | - | 2.0 | - | 80% |" in text
 
 
 def test_failures_without_models_is_a_clear_error(tmp_path, capsys):

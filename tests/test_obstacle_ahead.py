@@ -145,3 +145,17 @@ def test_the_nearest_obstacle_is_the_nearest_front_face_the_image_shows() -> Non
     _, info = env.reset(seed=0, options={"layout": pillars((-1.0, 0.0))})
     assert env.nearest_obstacle_region() is None and np.isnan(info["nearest_obstacle"]).all()
     env.close()
+
+
+def test_widest_spread_is_the_most_mobile_glimpse_and_axis() -> None:
+    env = DummyVecEnv([lambda: gym.make(SMALL)])
+    kwargs = dict(n_glimpses=4, glimpse_size=16, remedies=["centre"], glimpse_kwargs=dict(use_emission=False))
+    recorder = GlimpseUsageRecorder(AGDQN("AGDQNPolicy", env, buffer_size=100, seed=0, policy_kwargs=kwargs), env)
+    still = np.zeros((4, 2))
+    follows = [still.copy(), still.copy()]
+    follows[0][1, 0], follows[1][1, 0] = -0.25, 0.25  # glimpse 1 moves sideways between two episodes
+    recorder.per_step = {0: follows, 1: [still, still]}
+    usage = recorder.summary()
+    pixels = 0.25 * 64 / 2  # its x std: 0.25 in [-1, 1] units at 64 px
+    assert usage["widest_spread_px"] == pytest.approx(pixels / 2)  # averaged over the 2 steps
+    assert usage["spread_px"] == pytest.approx(pixels / 2 / 8)  # and the mean over 4 glimpses x 2 axes too

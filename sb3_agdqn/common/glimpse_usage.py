@@ -119,7 +119,9 @@ class GlimpseUsageRecorder:
         :return: ``centre_seen`` (share of steps with the image centre, the flight direction, inside a glimpse),
             ``padding`` (mean share of a glimpse outside the image: zero padding), ``spread_px`` (std of a
             glimpse's position across episodes at the same step, mean over steps, glimpses and axes, in pixels:
-            ~0 means the placement ignores the images), ``moved_px`` (mean distance a glimpse moves per step),
+            ~0 means the placement ignores the images), ``widest_spread_px`` (the same std averaged over the steps
+            only, then the largest over the glimpses and the two axes: a glimpse that follows obstacles sideways
+            shows here even when the others keep still), ``moved_px`` (mean distance a glimpse moves per step),
             ``covers_obstacle_ahead`` (share of the steps with an obstacle ahead, the one a forward flight would
             hit, on which a glimpse box overlaps its front face at flight altitude; NaN where the env cannot
             tell), ``obstacle_ahead`` (share of steps with such an obstacle), and ``covers_nearest_obstacle`` (the
@@ -132,6 +134,7 @@ class GlimpseUsageRecorder:
             centre_seen=float(np.mean(self.centre)) if self.centre else nan,
             padding=float(np.mean(self.padding)) if self.padding else nan,
             spread_px=float(np.mean(spreads)) if spreads else nan,
+            widest_spread_px=float(np.mean(spreads, axis=0).max()) if spreads else nan,
             moved_px=float(np.mean(self.moved)) if self.moved else nan,
             covers_obstacle_ahead=float(np.mean(self.ahead)) if self.supported and self.ahead else nan,
             obstacle_ahead=len(self.ahead) / self.steps_ahead_known if known else nan,

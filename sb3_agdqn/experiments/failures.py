@@ -115,6 +115,10 @@ def _share(value: float) -> str:
     return "-" if not np.isfinite(value) else f"{value:.0%}"
 
 
+def _pixels(value: float) -> str:
+    return "-" if not np.isfinite(value) else f"{value:.1f}"
+
+
 def failures_markdown(result: dict[str, Any]) -> str:
     """The ``failures.md`` table: share of episodes per outcome, mean over seeds."""
     nan = float("nan")
@@ -142,21 +146,23 @@ def failures_markdown(result: dict[str, Any]) -> str:
             "",
             "Over the same episodes: *centre seen*, share of steps with the image centre (the flight direction) "
             "inside a glimpse; *padding*, mean share of a glimpse outside the image; *spread*, std of a glimpse's "
-            "position across episodes at the same step (pixels; near 0 means the placement ignores the images); "
+            "position across episodes at the same step (pixels; near 0 means the placement ignores the images; the "
+            "mean over glimpses and axes); *widest*, the same for the glimpse and axis that vary most; "
             "*moved*, mean distance a glimpse moves per step (pixels); *covers ahead*, share of the steps with an "
             "obstacle ahead (the first one a forward flight would hit) on which a glimpse box overlaps its front "
             "face at flight altitude (- where the env cannot tell: another camera than the default); *ahead*, share "
             "of steps with such an obstacle; *covers nearest*, the same for the nearest obstacle in view.",
             "",
-            "| run | success | centre seen | padding | spread (px) | moved (px) | covers ahead | ahead "
+            "| run | success | centre seen | padding | spread (px) | widest (px) | moved (px) | covers ahead | ahead "
             "| covers nearest |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for run, usage in result["glimpses"].items():
             success = result["runs"][run]["success"] / result["episodes"]
             covers, ahead = usage.get("covers_obstacle_ahead", nan), usage.get("obstacle_ahead", nan)
             nearest = usage.get("covers_nearest_obstacle", nan)  # failures.json files before session 12 lack it
+            widest = usage.get("widest_spread_px", nan)  # and before session 13 this
             lines.append(f"| {run} | {success:.0%} | {usage['centre_seen']:.0%} | {usage['padding']:.0%} | "
-                         f"{usage['spread_px']:.1f} | {usage['moved_px']:.1f} | {_share(covers)} | {_share(ahead)} | "
-                         f"{_share(nearest)} |")
+                         f"{usage['spread_px']:.1f} | {_pixels(widest)} | {usage['moved_px']:.1f} | {_share(covers)} | "
+                         f"{_share(ahead)} | {_share(nearest)} |")
     return "\n".join(lines) + "\n"
