@@ -106,10 +106,14 @@ def test_episode_parity_with_the_issue16_remedies(tmp_path, timing):
 
 
 def test_episode_parity_with_the_saliency_remedy(tmp_path):
-    """Saliency maps (replicate padding, spatial softmax) and located tokens ("where") export too."""
+    """
+    Saliency maps (replicate padding, spatial softmax), located tokens ("where"), tokens kept apart ("slots") and the
+    gating without its location stream export too.
+    """
     env = make_env("AGDQNPolicy")
-    model = make_model("AGDQNPolicy", env, remedies=["saliency", "centre", "detach", "where"],
-                       glimpse_kwargs={**policy_kwargs_for("AGDQNPolicy")["glimpse_kwargs"], "saliency_map_size": 8})
+    model = make_model("AGDQNPolicy", env, remedies=["saliency", "centre", "detach", "where", "slots"],
+                       glimpse_kwargs={**policy_kwargs_for("AGDQNPolicy")["glimpse_kwargs"], "saliency_map_size": 8,
+                                       "use_location_stream": False})
     onnx_paths = export_policy(model.policy.q_net, tmp_path / "p.onnx", "onnx")
     ts_paths = export_policy(model.policy.q_net, tmp_path / "p.pt", "torchscript")
     assert check_episode(model, env, onnx_paths, ts_paths) >= 1
