@@ -207,6 +207,24 @@ def test_a_remedies_run_records_where_its_glimpses_looked(tmp_path):
     assert float(lines[1].split(",")[1]) == 1.0  # before training the centre remedy has a glimpse on the centre
 
 
+def test_glimpse_rows_of_a_newer_version_add_columns_instead_of_shifting_them(tmp_path):
+    import csv
+
+    from sb3_agdqn.experiments.runs import append_glimpse_row
+
+    path = tmp_path / "glimpses.csv"
+    append_glimpse_row(path, 100, dict(centre_seen=1.0, spread_px=0.5))  # an older version's keys
+    append_glimpse_row(path, 200, dict(centre_seen=0.5, widest_spread_px=2.0, spread_px=0.25))
+    append_glimpse_row(path, 300, dict(spread_px=0.125))
+    with path.open(newline="") as handle:
+        reader = csv.DictReader(handle)
+        assert reader.fieldnames == ["timesteps", "centre_seen", "spread_px", "widest_spread_px"]
+        rows = list(reader)
+    assert rows == [dict(timesteps="100", centre_seen="1", spread_px="0.5", widest_spread_px=""),
+                    dict(timesteps="200", centre_seen="0.5", spread_px="0.25", widest_spread_px="2"),
+                    dict(timesteps="300", centre_seen="nan", spread_px="0.125", widest_spread_px="nan")]
+
+
 def test_every_run_of_a_study_flies_the_same_env(tmp_path):
     specs = build_specs("comparison", seeds=[0])
     envs = {spec.name: spec.env_kwargs for spec in specs}

@@ -24,6 +24,7 @@ checkpoint holds is what a resume reads).
 
 import csv
 import importlib
+import io
 import json
 import math
 import os
@@ -306,13 +307,29 @@ def is_finished(run_dir: Path, n_timesteps: int) -> bool:
 
 
 def append_glimpse_row(path: Path, timesteps: int, usage: dict[str, float]) -> None:
-    """Append one evaluation's glimpse usage (issue 16) to ``glimpses.csv`` (header written with the first row)."""
-    fresh = not path.is_file()
-    with path.open("a", newline="") as handle:
-        writer = csv.writer(handle)
-        if fresh:
-            writer.writerow(["timesteps", *usage])
-        writer.writerow([timesteps, *(f"{value:.6g}" for value in usage.values())])
+    """
+    Append one evaluation's glimpse usage (issue 16) to ``glimpses.csv`` (header written with the first row). A run
+    resumed by a version that measures more keys gets them as new columns (empty in the older rows), not values
+    shifted under the old header.
+    """
+    row = {"timesteps": str(timesteps), **{key: f"{value:.6g}" for key, value in usage.items()}}
+    header = list(row)
+    if path.is_file():
+        with path.open(newline="") as handle:
+            reader = csv.DictReader(handle)
+            old_header, rows = list(reader.fieldnames or []), list(reader)
+        if set(header) <= set(old_header):
+            with path.open("a", newline="") as handle:
+                csv.DictWriter(handle, old_header, restval="nan").writerow(row)
+            return
+        header = old_header + [key for key in header if key not in old_header]
+    else:
+        rows = []
+    text = io.StringIO()
+    writer = csv.DictWriter(text, header, restval="")
+    writer.writeheader()
+    writer.writerows([*rows, row])
+    atomic_write_text(path, text.getvalue())
 
 
 class CurveCallback(BaseCallback):
