@@ -159,3 +159,19 @@ def test_widest_spread_is_the_most_mobile_glimpse_and_axis() -> None:
     pixels = 0.25 * 64 / 2  # its x std: 0.25 in [-1, 1] units at 64 px
     assert usage["widest_spread_px"] == pytest.approx(pixels / 2)  # averaged over the 2 steps
     assert usage["spread_px"] == pytest.approx(pixels / 2 / 8)  # and the mean over 4 glimpses x 2 axes too
+
+
+def test_a_retina_glimpse_covers_what_its_outermost_patch_holds() -> None:
+    env = DummyVecEnv([lambda: gym.make(SMALL)])
+    recorders = {}
+    for remedies in (["centre"], ["centre", "retina"]):
+        kwargs = dict(n_glimpses=4, glimpse_size=16, remedies=remedies, glimpse_kwargs=dict(use_emission=False))
+        model = AGDQN("AGDQNPolicy", env, buffer_size=100, seed=0, policy_kwargs=kwargs)
+        recorders["retina" in remedies] = GlimpseUsageRecorder(model, env)
+    plain, retina = recorders[False], recorders[True]
+    np.testing.assert_allclose(retina.seen_half, 2 * plain.seen_half)  # 16 px at 1x, 32 px at 2x
+    np.testing.assert_allclose(retina.half, plain.half)  # padding stays that of the 1x patch
+    used = np.zeros((1, 2))  # one glimpse on the centre: its 1x box spans 16 px, its 2x box 32 px
+    beside = (42.0, 30.0, 46.0, 34.0)  # pixels: 10-14 px right of the centre, outside the 1x box [24, 40]
+    region = tuple(value / 32 - 1 for value in beside)  # in [-1, 1] units
+    assert not plain._overlaps(used, region) and retina._overlaps(used, region)

@@ -50,6 +50,9 @@ class GlimpseUsageRecorder:
         self.own_step_in_state = bool(getattr(policy.q_net.encoder, "emits_for_current_frame", False))
         self._previous_used: np.ndarray | None = None
         self.half = np.array([seen.glimpse_size / width, seen.glimpse_size / height])  # in [-1, 1] units
+        # What a glimpse sees: a retina's outermost patch (remedy "retina": s g x s g pixels at the largest s).
+        scales = getattr(getattr(policy.q_net.encoder, "spatial_transformer", None), "scales", (1,))
+        self.seen_half = self.half * max(scales)
         self.pixels = np.array([width, height]) / 2  # [-1, 1] units -> pixels
         self.per_step: dict[int, list[np.ndarray]] = {}
         self.centre: list[bool] = []
@@ -87,7 +90,7 @@ class GlimpseUsageRecorder:
             used = self.policy.state_entry(step["state"], "locations")[0]
         else:
             used = self.initial if start else self.policy.state_entry(step["previous_state"], "locations")[0]
-        self.centre.append(bool(np.any(np.all(np.abs(used) <= self.half, axis=1))))
+        self.centre.append(bool(np.any(np.all(np.abs(used) <= self.seen_half, axis=1))))
         inside = np.clip(np.minimum(used + self.half, 1) - np.maximum(used - self.half, -1), 0, None) / (2 * self.half)
         self.padding.append(float(1 - inside.prod(axis=1).mean()))
         self.per_step.setdefault(self._t, []).append(used)
@@ -111,11 +114,14 @@ class GlimpseUsageRecorder:
 
     def _overlaps(self, used: np.ndarray, region: Region) -> bool:
         u0, v0, u1, v1 = region
-        low, high = used - self.half, used + self.half
+        low, high = used - self.seen_half, used + self.seen_half
         return bool(np.any((low[:, 0] < u1) & (high[:, 0] > u0) & (low[:, 1] < v1) & (high[:, 1] > v0)))
 
     def summary(self) -> dict[str, float]:
         """
+        A retina glimpse counts as seeing what its outermost patch holds (``centre_seen`` and the ``covers_*``
+        shares); ``padding`` is that of its 1x patch.
+
         :return: ``centre_seen`` (share of steps with the image centre, the flight direction, inside a glimpse),
             ``padding`` (mean share of a glimpse outside the image: zero padding), ``spread_px`` (std of a
             glimpse's position across episodes at the same step, mean over steps, glimpses and axes, in pixels:
