@@ -56,6 +56,10 @@ def main() -> None:
         axis.errorbar(xs, [v["mean"] for _, v in points],
                       yerr=[[v["mean"] - v["ci"][0] for _, v in points], [v["ci"][1] - v["mean"] for _, v in points]],
                       marker="o", capsize=3, label=f"{side} px glimpses")
+    # The paper's three coverages on a fixed axis: two settings at the same coverage otherwise span the whole plot.
+    coverages = sorted({round(100 * s["paper_coverage"]) for s in glimpse_settings(size)})
+    axis.set_xticks(coverages)
+    axis.set_xlim(0, coverages[-1] + 5)
     axis.set_xlabel("coverage of the frame (%)")
     axis.set_ylabel("final success rate")
     axis.set_title(f"Table 2 settings at {size} px")
