@@ -181,8 +181,8 @@ class AGDQNPolicy(RecurrentQPolicy):
     :param n_glimpses: K, glimpses per step (Table 2: 4 to 96)
     :param glimpse_size: g, glimpse side in pixels (Table 2: 16 or 32)
     :param glimpse_kwargs: further arguments of :class:`GlimpseNetworkEncoder` (layer sizes, the ablation
-        switches ``use_attention``, ``use_gating``, ``use_emission``, ``use_second_lstm``, and the remedies'
-        settings ``gist_size``, ``gist_dim``, ``gist_to_gating``, ``retina_scales``)
+        switches ``use_attention``, ``use_gating``, ``use_emission``, ``use_second_lstm``, ``use_location_stream``,
+        and the remedies' settings ``gist_size``, ``gist_dim``, ``gist_to_gating``, ``retina_scales``)
     :param remedies: issue 16's remedies, names from :data:`~sb3_agdqn.nets.agdqn.encoder.REMEDIES`; ``None``,
         the default, is :data:`DEFAULT_REMEDIES` (``"saliency"`` and ``"centre"``, the study's winner over 3 seeds,
         docs/results/remedies; with ``use_emission=False``, ``"centre"`` alone); ``()`` is the paper's network
