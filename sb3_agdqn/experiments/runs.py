@@ -312,23 +312,18 @@ def append_glimpse_row(path: Path, timesteps: int, usage: dict[str, float]) -> N
     resumed by a version that measures more keys gets them as new columns (empty in the older rows), not values
     shifted under the old header.
     """
-    row = {"timesteps": str(timesteps), **{key: f"{value:.6g}" for key, value in usage.items()}}
-    header = list(row)
-    if path.is_file():
+    header: list[str] = ["timesteps"]
+    rows: list[dict[str, str]] = []
+    if path.is_file():  # a few rows: rewriting the whole file keeps one path for both cases, and the write atomic
         with path.open(newline="") as handle:
             reader = csv.DictReader(handle)
-            old_header, rows = list(reader.fieldnames or []), list(reader)
-        if set(header) <= set(old_header):
-            with path.open("a", newline="") as handle:
-                csv.DictWriter(handle, old_header, restval="nan").writerow(row)
-            return
-        header = old_header + [key for key in header if key not in old_header]
-    else:
-        rows = []
+            header, rows = list(reader.fieldnames or header), list(reader)
+    row = {"timesteps": str(timesteps), **{key: f"{value:.6g}" for key, value in usage.items()}}
+    header += [key for key in row if key not in header]
     text = io.StringIO()
-    writer = csv.DictWriter(text, header, restval="")
+    writer = csv.DictWriter(text, header, restval="")  # older rows: empty under keys measured since
     writer.writeheader()
-    writer.writerows([*rows, row])
+    writer.writerows([*rows, {key: row.get(key, "nan") for key in header}])
     atomic_write_text(path, text.getvalue())
 
 
