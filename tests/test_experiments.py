@@ -149,7 +149,8 @@ def test_remedies_and_ablations_studies_select_their_switches():
                               "saliency_centre_g8", "saliency_reinforce_centre", "saliency_target_centre",
                               "saliency_target_lr_centre", "saliency_detach_centre",
                               "saliency_target_bottom_up_centre", "saliency_target_nearest_centre",
-                              "saliency_target_nearest_bottom_up_centre", "saliency_slots_centre"]
+                              "saliency_target_nearest_bottom_up_centre", "saliency_slots_centre",
+                              "saliency_slots_centre_16x9"]
     assert all(spec.hyperparams["glimpse_diagnostics"] is True for spec in remedies.values())
     kwargs = {name: spec.hyperparams["policy_kwargs"] for name, spec in remedies.items()}
     # The paper's network is named (the policy's default has remedies); the spec pins every entry's remedies.
@@ -166,6 +167,12 @@ def test_remedies_and_ablations_studies_select_their_switches():
     assert kwargs["saliency_retina_centre"]["remedies"] == ["saliency", "retina", "centre"]
     assert kwargs["saliency_slots_centre"]["remedies"] == ["saliency", "slots", "centre"]
     assert kwargs["saliency_sharp_centre"]["glimpse_kwargs"]["saliency_gain"] == 3.0
+    # Table 2's setting 5 as the glimpses study builds it, the tokens kept apart and nothing else changed.
+    setting5 = build_specs("glimpses", algos=["setting5"], seeds=[0])[0].hyperparams["policy_kwargs"]
+    slots16, setting5 = dict(kwargs["saliency_slots_centre_16x9"]), dict(setting5)
+    assert slots16.pop("remedies") == ["saliency", "slots", "centre"]
+    assert setting5.pop("remedies") == list(DEFAULT_REMEDIES)
+    assert slots16 == setting5 and (setting5["n_glimpses"], setting5["glimpse_size"]) == (16, 9)
     assert kwargs["saliency_centre_g8"]["n_glimpses"] == 8
     assert kwargs["saliency_reinforce_centre"]["glimpse_kwargs"]["placement_noise"] == 0.2
     assert kwargs["saliency_reinforce_centre"]["remedies"] == ["saliency", "centre"]

@@ -225,6 +225,10 @@ STUDIES: dict[str, list[StudyEntry]] = {
         # 0.96: its context pools the glimpses, so it cannot say which one saw the obstacle. Keep them apart.
         _remedy("saliency_slots_centre", "AG-DQN, saliency placement, glimpse tokens kept apart, centre layout",
                 remedies=["saliency", "slots", "centre"]),
+        # Table 2's settings with many glimpses take off late (docs/results/glimpses): the context's mean token dilutes
+        # the glimpse that sees the obstacle by 1/K. Setting 5 (16 x 9 px) with its tokens kept apart.
+        _remedy("saliency_slots_centre_16x9", "AG-DQN 16 x 9 px (Table 2 #5), glimpse tokens kept apart",
+                remedies=["saliency", "slots", "centre"], n_glimpses=16, glimpse_size=9),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
