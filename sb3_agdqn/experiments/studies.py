@@ -101,8 +101,9 @@ ALL_REMEDIES: dict[str, Any] = dict(remedies=["detach", "gist", "centre", "retin
                                     emission_lr_multiplier=EMISSION_LR_MULTIPLIER)
 
 
-def _remedy(name: str, label: str, **policy_kwargs: Any) -> "StudyEntry":
-    return StudyEntry(name, label, "agdqn", overrides={"glimpse_diagnostics": True, "policy_kwargs": policy_kwargs})
+def _remedy(name: str, label: str, glimpses: int | None = None, **policy_kwargs: Any) -> "StudyEntry":
+    overrides = {"glimpse_diagnostics": True, "policy_kwargs": policy_kwargs}
+    return StudyEntry(name, label, "agdqn", overrides=overrides, glimpses=glimpses)
 
 
 def _ablation(name: str, label: str, switch: str) -> "StudyEntry":
@@ -226,9 +227,9 @@ STUDIES: dict[str, list[StudyEntry]] = {
         _remedy("saliency_slots_centre", "AG-DQN, saliency placement, glimpse tokens kept apart, centre layout",
                 remedies=["saliency", "slots", "centre"]),
         # Table 2's settings with many glimpses take off late (docs/results/glimpses): the context's mean token dilutes
-        # the glimpse that sees the obstacle by 1/K. Setting 5 (16 x 9 px) with its tokens kept apart.
+        # the glimpse that sees the obstacle by 1/K. Setting 5 (16 x 9 px at 64 px) with its tokens kept apart.
         _remedy("saliency_slots_centre_16x9", "AG-DQN 16 x 9 px (Table 2 #5), glimpse tokens kept apart",
-                remedies=["saliency", "slots", "centre"], n_glimpses=16, glimpse_size=9),
+                glimpses=5, remedies=["saliency", "slots", "centre"]),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
