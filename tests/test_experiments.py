@@ -150,7 +150,8 @@ def test_remedies_and_ablations_studies_select_their_switches():
                               "saliency_target_lr_centre", "saliency_detach_centre",
                               "saliency_target_bottom_up_centre", "saliency_target_nearest_centre",
                               "saliency_target_nearest_bottom_up_centre", "saliency_slots_centre",
-                              "saliency_slots_centre_16x9"]
+                              "saliency_slots_centre_16x9", "saliency_slots_centre_g8",
+                              "saliency_slots_centre_24x9"]
     assert all(spec.hyperparams["glimpse_diagnostics"] is True for spec in remedies.values())
     kwargs = {name: spec.hyperparams["policy_kwargs"] for name, spec in remedies.items()}
     # The paper's network is named (the policy's default has remedies); the spec pins every entry's remedies.
@@ -174,6 +175,14 @@ def test_remedies_and_ablations_studies_select_their_switches():
     assert setting5.pop("remedies") == list(DEFAULT_REMEDIES)
     assert slots16 == setting5 and (setting5["n_glimpses"], setting5["glimpse_size"]) == (16, 9)
     assert kwargs["saliency_centre_g8"]["n_glimpses"] == 8
+    # Each slots entry is its setting without slots, the tokens kept apart and nothing else changed.
+    setting6 = dict(build_specs("glimpses", algos=["setting6"], seeds=[0])[0].hyperparams["policy_kwargs"])
+    slots24, slots8 = dict(kwargs["saliency_slots_centre_24x9"]), dict(kwargs["saliency_slots_centre_g8"])
+    assert slots24.pop("remedies") == slots8.pop("remedies") == ["saliency", "slots", "centre"]
+    assert setting6.pop("remedies") == list(DEFAULT_REMEDIES)
+    assert slots24 == setting6 and (setting6["n_glimpses"], setting6["glimpse_size"]) == (24, 9)
+    g8 = dict(kwargs["saliency_centre_g8"])
+    assert g8.pop("remedies") == ["saliency", "centre"] and slots8 == g8
     assert kwargs["saliency_reinforce_centre"]["glimpse_kwargs"]["placement_noise"] == 0.2
     assert kwargs["saliency_reinforce_centre"]["remedies"] == ["saliency", "centre"]
     assert remedies["saliency_target_centre"].hyperparams["placement_target_coef"] == 1.0

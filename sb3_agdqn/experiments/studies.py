@@ -230,6 +230,12 @@ STUDIES: dict[str, list[StudyEntry]] = {
         # the glimpse that sees the obstacle by 1/K. Setting 5 (16 x 9 px at 64 px) with its tokens kept apart.
         _remedy("saliency_slots_centre_16x9", "AG-DQN 16 x 9 px (Table 2 #5), glimpse tokens kept apart",
                 glimpses=5, remedies=["saliency", "slots", "centre"]),
+        # The lowest imitation loss of any AG-DQN screen is 8 glimpses of 16 px with slots (docs/results/ceiling,
+        # 0.050 against DRQN's 0.048): does it carry over to RL? And Table 2's setting 6 (24 x 9 px) with slots.
+        _remedy("saliency_slots_centre_g8", "AG-DQN 8 x 16 px, glimpse tokens kept apart",
+                remedies=["saliency", "slots", "centre"], n_glimpses=8),
+        _remedy("saliency_slots_centre_24x9", "AG-DQN 24 x 9 px (Table 2 #6), glimpse tokens kept apart",
+                glimpses=6, remedies=["saliency", "slots", "centre"]),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
