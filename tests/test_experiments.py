@@ -150,7 +150,7 @@ def test_remedies_and_ablations_studies_select_their_switches():
                               "saliency_target_lr_centre", "saliency_detach_centre",
                               "saliency_target_bottom_up_centre", "saliency_target_nearest_centre",
                               "saliency_target_nearest_bottom_up_centre", "saliency_slots_centre",
-                              "saliency_slots_centre_16x9", "saliency_slots_centre_g8",
+                              "saliency_slots_centre_16x9", "saliency_slots_centre_g8", "saliency_gist_centre",
                               "saliency_slots_centre_24x9"]
     assert all(spec.hyperparams["glimpse_diagnostics"] is True for spec in remedies.values())
     kwargs = {name: spec.hyperparams["policy_kwargs"] for name, spec in remedies.items()}
@@ -167,6 +167,8 @@ def test_remedies_and_ablations_studies_select_their_switches():
     assert kwargs["saliency_where_centre"]["remedies"] == ["saliency", "where", "centre"]
     assert kwargs["saliency_retina_centre"]["remedies"] == ["saliency", "retina", "centre"]
     assert kwargs["saliency_slots_centre"]["remedies"] == ["saliency", "slots", "centre"]
+    assert kwargs["saliency_gist_centre"]["remedies"] == ["saliency", "gist", "centre"]
+    assert kwargs["saliency_gist_centre"]["glimpse_kwargs"] == {"gist_to_gating": True}
     assert kwargs["saliency_sharp_centre"]["glimpse_kwargs"]["saliency_gain"] == 3.0
     # Table 2's setting 5 as the glimpses study builds it, the tokens kept apart and nothing else changed.
     setting5 = build_specs("glimpses", algos=["setting5"], seeds=[0])[0].hyperparams["policy_kwargs"]

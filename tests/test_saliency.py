@@ -109,9 +109,30 @@ def test_the_saliency_runs_once_per_step_and_the_state_keeps_what_was_cut(second
             th.testing.assert_close(state.locations, cut)  # emitted from the memory before the core stepped
 
 
-def test_learn_save_load_and_predict_agree(tmp_path) -> None:
-    model = AGDQN("AGDQNPolicy", make_image_env(IMAGE), policy_kwargs=small_kwargs(("saliency", "centre")), seed=0,
-                  glimpse_diagnostics=True, **FAST)
+def test_a_gist_beside_saliency_reaches_the_gating_alone() -> None:
+    policy = make_policy(("saliency", "gist", "centre"), glimpse_kwargs={"gist_to_gating": True})
+    encoder = policy.q_net.encoder
+    assert isinstance(encoder.emission, SaliencyEmission) and encoder.gist is not None
+    frames = random_obs(2, 3)
+    out, _ = policy.q_net.unroll(frames, policy.initial_state(2))
+    out.pow(2).sum().backward()
+    assert all(float(p.grad.abs().sum()) > 0 for p in encoder.gist.parameters()), "the Q-loss must reach the gist"
+    start = policy.initial_state(2)
+    with th.no_grad():
+        before_q, _ = policy.q_net.unroll(frames, start)
+        before_cut = policy.q_net.diagnostics(frames[:, 0], start).locations
+        encoder.gist.fc[0].weight.normal_(generator=th.Generator().manual_seed(0))
+        after_q, _ = policy.q_net.unroll(frames, start)
+        after_cut = policy.q_net.diagnostics(frames[:, 0], start).locations
+    th.testing.assert_close(after_cut, before_cut)  # the placement does not read the gist
+    assert not th.allclose(after_q, before_q), "the gist must reach the Q-values through the gating"
+
+
+@pytest.mark.parametrize("remedies", [("saliency", "centre"), ("saliency", "gist", "centre")])
+def test_learn_save_load_and_predict_agree(tmp_path, remedies: tuple[str, ...]) -> None:
+    glimpse = {"gist_to_gating": True} if "gist" in remedies else {}
+    model = AGDQN("AGDQNPolicy", make_image_env(IMAGE), policy_kwargs=small_kwargs(remedies, glimpse_kwargs=glimpse),
+                  seed=0, glimpse_diagnostics=True, **FAST)
     model.set_logger(configure(str(tmp_path), ["csv"]))
     model.learn(40)
     gain = float(model.q_net.encoder.emission.gain.detach().abs().mean())
@@ -136,7 +157,8 @@ def test_emission_lr_multiplier_applies_to_the_saliency_module() -> None:
 @pytest.mark.parametrize(
     ("remedies", "glimpse", "message"),
     [
-        (["saliency", "gist"], {}, "cannot be combined with the remedy 'gist'"),
+        (["saliency", "gist"], {}, "with 'gist' it needs `gist_to_gating=True`"),
+        (["saliency", "gist"], {"gist_to_gating": True, "gist_timing": "current"}, "the default `gist_timing`"),
         (["saliency"], {"use_emission": False}, "cannot be combined"),
         (["saliency"], {"saliency_map_size": 64}, r"`saliency_map_size` \(64\) must not exceed"),
         (["saliency"], {"saliency_map_size": 1}, "`saliency_map_size` must be an int >= 2"),

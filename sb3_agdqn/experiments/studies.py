@@ -234,6 +234,10 @@ STUDIES: dict[str, list[StudyEntry]] = {
         # 0.050 against DRQN's 0.048): does it carry over to RL? And Table 2's setting 6 (24 x 9 px) with slots.
         _remedy("saliency_slots_centre_g8", "AG-DQN 8 x 16 px, glimpse tokens kept apart",
                 remedies=["saliency", "slots", "centre"], n_glimpses=8),
+        # Under a perfect teacher only more coverage raised the ceiling (docs/results/ceiling): the default with a
+        # coarse view of the whole frame (the gist, 16 x 16 px) beside its glimpses, read by the gating alone.
+        _remedy("saliency_gist_centre", "AG-DQN, saliency placement, a gist of the frame to the gating, centre layout",
+                remedies=["saliency", "gist", "centre"], glimpse_kwargs={"gist_to_gating": True}),
         _remedy("saliency_slots_centre_24x9", "AG-DQN 24 x 9 px (Table 2 #6), glimpse tokens kept apart",
                 glimpses=6, remedies=["saliency", "slots", "centre"]),
     ],

@@ -23,7 +23,8 @@ Remedies of issue 16 (``remedies=(...)``; the default ``()`` is the paper's netw
     "retina"  each glimpse is a stack of patches at ``retina_scales`` (1x and 2x), resampled to g x g
     "saliency" L_t = soft-argmax of K maps computed from frame t (and h2_{t-1}) by a small CNN
               (:class:`~sb3_agdqn.nets.agdqn.saliency.SaliencyEmission`), in place of the Emission Network; the
-              state's ``locations`` hold the step's own glimpses, as with ``gist_timing="current"``
+              state's ``locations`` hold the step's own glimpses, as with ``gist_timing="current"``; with "gist"
+              and ``gist_to_gating`` the gist of frame t reaches the gating alone (a coarse periphery)
     "where"   each glimpse's attention token embeds its location (RAM's what + where): the context then says
               where the agent saw what; the paper's tokens, pooled over the glimpses, do not
     "slots"   the K glimpse tokens, in glimpse order, are concatenated after the pooled context, so the context
@@ -274,10 +275,15 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         # "current": the state's locations are those the step cut, emitted in attend from the step's frame.
         self.gist_timing = gist_timing
         use_saliency = "saliency" in remedies
-        if use_saliency and (self.gist is not None or not use_emission):
+        if use_saliency and not use_emission:
+            raise ValueError("the remedy 'saliency' replaces the Emission Network: it cannot be combined with "
+                             "`use_emission=False`")
+        if use_saliency and self.gist is not None and (not gist_to_gating or gist_timing != "next"):
+            # The saliency maps replace the Emission Network the gist feeds: with them the gist is a coarse view of
+            # the whole frame for the gating alone (a periphery), and it has no timing of its own.
             raise ValueError(
-                "the remedy 'saliency' replaces the Emission Network: it cannot be combined with the remedy 'gist' "
-                "or with `use_emission=False`"
+                "the remedy 'saliency' replaces the Emission Network the gist feeds: with 'gist' it needs "
+                "`gist_to_gating=True` (the gist then reaches the gating alone) and the default `gist_timing`"
             )
         self.emits_for_current_frame = use_emission and (
             use_saliency or (self.gist is not None and gist_timing == "current"))
