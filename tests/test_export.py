@@ -107,13 +107,13 @@ def test_episode_parity_with_the_issue16_remedies(tmp_path, timing):
 
 def test_episode_parity_with_the_saliency_remedy(tmp_path):
     """
-    Saliency maps (replicate padding, spatial softmax), located tokens ("where"), tokens kept apart ("slots") and the
-    gating without its location stream export too.
+    Saliency maps (replicate padding, spatial softmax), located tokens ("where"), tokens kept apart ("slots"), a gist
+    read by the gating alone and the gating without its location stream export too.
     """
     env = make_env("AGDQNPolicy")
-    model = make_model("AGDQNPolicy", env, remedies=["saliency", "centre", "detach", "where", "slots"],
+    model = make_model("AGDQNPolicy", env, remedies=["saliency", "centre", "detach", "where", "slots", "gist"],
                        glimpse_kwargs={**policy_kwargs_for("AGDQNPolicy")["glimpse_kwargs"], "saliency_map_size": 8,
-                                       "use_location_stream": False})
+                                       "use_location_stream": False, "gist_to_gating": True, "gist_size": 8})
     onnx_paths = export_policy(model.policy.q_net, tmp_path / "p.onnx", "onnx")
     ts_paths = export_policy(model.policy.q_net, tmp_path / "p.pt", "torchscript")
     assert check_episode(model, env, onnx_paths, ts_paths) >= 1
