@@ -151,7 +151,7 @@ def test_remedies_and_ablations_studies_select_their_switches():
                               "saliency_target_bottom_up_centre", "saliency_target_nearest_centre",
                               "saliency_target_nearest_bottom_up_centre", "saliency_slots_centre",
                               "saliency_slots_centre_16x9", "saliency_slots_centre_g8", "saliency_gist_centre",
-                              "saliency_slots_centre_24x9"]
+                              "saliency_slots_centre_g16x16", "saliency_slots_centre_24x9"]
     assert all(spec.hyperparams["glimpse_diagnostics"] is True for spec in remedies.values())
     kwargs = {name: spec.hyperparams["policy_kwargs"] for name, spec in remedies.items()}
     # The paper's network is named (the policy's default has remedies); the spec pins every entry's remedies.
@@ -185,6 +185,9 @@ def test_remedies_and_ablations_studies_select_their_switches():
     assert slots24 == setting6 and (setting6["n_glimpses"], setting6["glimpse_size"]) == (24, 9)
     g8 = dict(kwargs["saliency_centre_g8"])
     assert g8.pop("remedies") == ["saliency", "centre"] and slots8 == g8
+    slots16x16 = kwargs["saliency_slots_centre_g16x16"]
+    assert (slots16x16["n_glimpses"], slots16x16["glimpse_size"]) == (16, 16)
+    assert slots16x16["remedies"] == ["saliency", "slots", "centre"]
     assert kwargs["saliency_reinforce_centre"]["glimpse_kwargs"]["placement_noise"] == 0.2
     assert kwargs["saliency_reinforce_centre"]["remedies"] == ["saliency", "centre"]
     assert remedies["saliency_target_centre"].hyperparams["placement_target_coef"] == 1.0

@@ -238,6 +238,10 @@ STUDIES: dict[str, list[StudyEntry]] = {
         # coarse view of the whole frame (the gist, 16 x 16 px) beside its glimpses, read by the gating alone.
         _remedy("saliency_gist_centre", "AG-DQN, saliency placement, a gist of the frame to the gating, centre layout",
                 remedies=["saliency", "gist", "centre"], glimpse_kwargs={"gist_to_gating": True}),
+        # 16 glimpses of 16 px tile the whole 64 px frame: with slots their imitation loss reaches DRQN's
+        # (docs/results/ceiling). Does the RL then match DRQN's too?
+        _remedy("saliency_slots_centre_g16x16", "AG-DQN 16 x 16 px (the whole frame), glimpse tokens kept apart",
+                remedies=["saliency", "slots", "centre"], n_glimpses=16),
         _remedy("saliency_slots_centre_24x9", "AG-DQN 24 x 9 px (Table 2 #6), glimpse tokens kept apart",
                 glimpses=6, remedies=["saliency", "slots", "centre"]),
     ],
