@@ -1,5 +1,5 @@
 """
-Cost of AG-DQN against DRQN and DARQN at the paper's image size (227x227 RGB, 3 actions).
+Cost of AG-DQN against DRQN and DARQN at the paper's image size (227x227 RGB, 3 actions; ``--image-size`` for others).
 
 Run: ``python benchmarks/policy_cost.py`` (3-5 minutes and ~3 GB of memory on one core; ``--quick`` for a
 smoke run of a few seconds). For each policy, built by ``AGDQN(policy, env)`` with its defaults (AG-DQN: 16
@@ -273,7 +273,18 @@ def main() -> None:
         default={},
         help="JSON overrides of AG-DQN's policy kwargs, e.g. '{\"remedies\": [\"gist\"]}' (issue 16)",
     )
+    parser.add_argument("--image-size", type=int, default=227,
+                        help="side of the square RGB frame (227, the paper's; 64 for the CPU-sized task)")
+    parser.add_argument("--lstm-hidden-size", type=int, default=None,
+                        help="the first LSTM's size of all three policies (default 256; the Small zoo entries: 128)")
     args = parser.parse_args()
+    if args.image_size < 36:  # NatureCNN's three convolutions need at least 36 px
+        parser.error(f"--image-size must be at least 36, got {args.image_size}")
+    global IMAGE_SHAPE
+    IMAGE_SHAPE = (3, args.image_size, args.image_size)
+    if args.lstm_hidden_size is not None:
+        for _, kwargs in POLICIES.values():
+            kwargs["lstm_hidden_size"] = args.lstm_hidden_size
     POLICIES["AG-DQN"][1].update(args.policy_kwargs)
     if args.quick:
         args.latency_reps, args.train_reps = 10, 0
@@ -321,10 +332,11 @@ def run(args: argparse.Namespace) -> None:
         line += f" {train[name]:15.2f}" if train else ""
         print(line)
     print()
-    print(ratio_line("MACs per decision", macs, 0.5))
-    print(ratio_line("latency per decision", latency, 1.0))
+    paper_size = IMAGE_SHAPE[1:] == (227, 227)  # the targets are the paper's, at its image size
+    print(ratio_line("MACs per decision", macs, 0.5 if paper_size else None))
+    print(ratio_line("latency per decision", latency, 1.0 if paper_size else None))
     if train:
-        print(ratio_line("training step", train, 1.0))
+        print(ratio_line("training step", train, 1.0 if paper_size else None))
     print(
         f"latency: median of {args.latency_reps} steps; train step: median of {args.train_reps} steps of "
         f"{BATCH} x {SEQ_LEN}; MACs exclude grid_sample and element-wise ops"

@@ -231,7 +231,7 @@ STUDIES: dict[str, list[StudyEntry]] = {
         _remedy("saliency_slots_centre_16x9", "AG-DQN 16 x 9 px (Table 2 #5), glimpse tokens kept apart",
                 glimpses=5, remedies=["saliency", "slots", "centre"]),
         # The lowest imitation loss of any AG-DQN screen is 8 glimpses of 16 px with slots (docs/results/ceiling,
-        # 0.050 against DRQN's 0.048): does it carry over to RL? And Table 2's setting 6 (24 x 9 px) with slots.
+        # 0.050 against DRQN's 0.048): does it carry over to RL?
         _remedy("saliency_slots_centre_g8", "AG-DQN 8 x 16 px, glimpse tokens kept apart",
                 remedies=["saliency", "slots", "centre"], n_glimpses=8),
         # Under a perfect teacher only more coverage raised the ceiling (docs/results/ceiling): the default with a
@@ -242,6 +242,7 @@ STUDIES: dict[str, list[StudyEntry]] = {
         # (docs/results/ceiling). Does the RL then match DRQN's too?
         _remedy("saliency_slots_centre_g16x16", "AG-DQN 16 x 16 px (the whole frame), glimpse tokens kept apart",
                 remedies=["saliency", "slots", "centre"], n_glimpses=16),
+        # Table 2's setting 6 (24 x 9 px at 64 px) with its tokens kept apart, as setting 5 above.
         _remedy("saliency_slots_centre_24x9", "AG-DQN 24 x 9 px (Table 2 #6), glimpse tokens kept apart",
                 glimpses=6, remedies=["saliency", "slots", "centre"]),
     ],
