@@ -151,7 +151,8 @@ def test_remedies_and_ablations_studies_select_their_switches():
                               "saliency_target_bottom_up_centre", "saliency_target_nearest_centre",
                               "saliency_target_nearest_bottom_up_centre", "saliency_slots_centre",
                               "saliency_slots_centre_16x9", "saliency_slots_centre_g8", "saliency_gist_centre",
-                              "saliency_slots_centre_g16x16", "saliency_slots_centre_24x9"]
+                              "saliency_slots_centre_g16x16", "saliency_slots_centre_24x9",
+                              "saliency_centre_sweep_best", "saliency_centre_lr3e4"]
     assert all(spec.hyperparams["glimpse_diagnostics"] is True for spec in remedies.values())
     kwargs = {name: spec.hyperparams["policy_kwargs"] for name, spec in remedies.items()}
     # The paper's network is named (the policy's default has remedies); the spec pins every entry's remedies.
@@ -188,6 +189,15 @@ def test_remedies_and_ablations_studies_select_their_switches():
     slots16x16 = kwargs["saliency_slots_centre_g16x16"]
     assert (slots16x16["n_glimpses"], slots16x16["glimpse_size"]) == (16, 16)
     assert slots16x16["remedies"] == ["saliency", "slots", "centre"]
+    # The learning levers change training values only: the network is the default's, the rest is the config's.
+    default, sweep, lr = (remedies[n].hyperparams for n in ("saliency_centre", "saliency_centre_sweep_best",
+                                                             "saliency_centre_lr3e4"))
+    assert sweep["policy_kwargs"] == lr["policy_kwargs"] == default["policy_kwargs"]
+    assert lr["learning_rate"] == 3e-4 and default["learning_rate"] == 1e-4
+    assert {k: v for k, v in lr.items() if k != "learning_rate"} == {k: v for k, v in default.items()
+                                                                      if k != "learning_rate"}
+    assert (sweep["learning_rate"], sweep["sequence_length"], sweep["burn_in"]) == (2.69e-4, 4, 0)
+    assert sweep["n_steps"] == default["n_steps"] == 3
     assert kwargs["saliency_reinforce_centre"]["glimpse_kwargs"]["placement_noise"] == 0.2
     assert kwargs["saliency_reinforce_centre"]["remedies"] == ["saliency", "centre"]
     assert remedies["saliency_target_centre"].hyperparams["placement_target_coef"] == 1.0

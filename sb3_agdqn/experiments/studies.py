@@ -106,6 +106,12 @@ def _remedy(name: str, label: str, glimpses: int | None = None, **policy_kwargs:
     return StudyEntry(name, label, "agdqn", overrides=overrides, glimpses=glimpses)
 
 
+def _learning_lever(name: str, label: str, **hyperparams: Any) -> "StudyEntry":
+    # AGDQNPolicy's default network (remedies named, so the entry stays what it ran as) with other training values.
+    overrides = {"glimpse_diagnostics": True, **hyperparams, "policy_kwargs": {"remedies": ["saliency", "centre"]}}
+    return StudyEntry(name, label, "agdqn", overrides=overrides)
+
+
 def _ablation(name: str, label: str, switch: str) -> "StudyEntry":
     return StudyEntry(name, label, "agdqn", overrides={"policy_kwargs": {"glimpse_kwargs": {switch: False}}})
 
@@ -245,6 +251,13 @@ STUDIES: dict[str, list[StudyEntry]] = {
         # Table 2's setting 6 (24 x 9 px at 64 px) with its tokens kept apart, as setting 5 above.
         _remedy("saliency_slots_centre_24x9", "AG-DQN 24 x 9 px (Table 2 #6), glimpse tokens kept apart",
                 glimpses=6, remedies=["saliency", "slots", "centre"]),
+        # At full coverage the gap to DRQN is in learning, not seeing (docs/results/remedies, round 12), and the
+        # default's curve still climbs at 20k steps. AG-DQN shares DRQN's lr 1e-4, never tuned for it on this task;
+        # DRQN got 4 levers and an Optuna sweep (docs/results/recipe). Give AG-DQN the sweep's best trial, and a 3x
+        # learning rate alone.
+        _learning_lever("saliency_centre_sweep_best", "AG-DQN (default network), DRQN's sweep-best trial",
+                        **SWEEP_BEST),
+        _learning_lever("saliency_centre_lr3e4", "AG-DQN (default network), learning rate 3e-4", learning_rate=3e-4),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
