@@ -34,6 +34,7 @@ from sb3_agdqn.experiments.overrides import split_key_value
 from sb3_agdqn.experiments.runs import check_device, write_json
 from sb3_agdqn.experiments.stats import stratified_bootstrap_ci
 from sb3_agdqn.experiments.studies import DEFAULT_ENV_ID, load_entry
+from sb3_agdqn.experiments.warm_start import Q_NET_FILE, save_q_net
 from sb3_agdqn.nets.agdqn.placement import (
     check_non_negative,
     placement_reinforce_loss,
@@ -149,6 +150,7 @@ class Imitation:
         th.manual_seed(spec.seed)
         space = VecTransposeImage.transpose_space(self.train_env.observation_space)  # type: ignore[arg-type]
         self.policy = make_policy(spec.encoder, space, self.train_env.action_space, config, spec.learning_rate)
+        self.config_policy, self.policy_kwargs = config["policy"], dict(config["policy_kwargs"])
         self.policy.to(get_device(check_device(device)))
         self.device = self.policy.device
         self.q_net = self.policy.q_net
@@ -316,6 +318,10 @@ class Imitation:
         if out_dir is not None:
             run_dir = out_dir / spec.encoder / f"seed_{spec.seed}"
             run_dir.mkdir(parents=True, exist_ok=True)
+            meta = json.loads(json.dumps({"encoder": spec.encoder, "seed": spec.seed, "policy": self.config_policy,
+                                          "policy_kwargs": self.policy_kwargs, "config_source": self.config_source},
+                                         default=str))  # plain data: the file loads with weights_only=True
+            save_q_net(self.q_net, run_dir / Q_NET_FILE, meta)  # before result.json: its presence marks a finished run
             write_json(run_dir / "result.json", result)
         return result
 

@@ -53,6 +53,7 @@ from sb3_agdqn.experiments.runs import (
     linear_schedule_start,
     pin_spec_remedies,
 )
+from sb3_agdqn.experiments.warm_start import INIT_Q_NET, check_init_q_net
 
 DEFAULT_ENV_ID = "UAVObstacleAvoidanceSmall-v0"
 PAPER_IMAGE_SIZE = 227
@@ -517,7 +518,7 @@ def build_specs(
         raise StudyError(f"--set names algorithm(s) {unknown} not in this run; choose from {', '.join(chosen)}")
     everywhere = overrides.get("*", {})
     if everywhere:
-        known = set(ZOO_ONLY_KEYS).union(*(
+        known = {*ZOO_ONLY_KEYS, INIT_Q_NET}.union(*(
             inspect.signature(algorithm_class(entries[name].algo_class).__init__).parameters for name in chosen
         ))
         typos = sorted(set(everywhere) - known)
@@ -605,10 +606,16 @@ def _resolve(
     for target in ("*", entry.name):
         extra = overrides.get(target, {})
         if target == "*":
-            extra = {k: v for k, v in extra.items() if k in accepted or k in ZOO_ONLY_KEYS}
-        bad = sorted(set(extra) - accepted - set(ZOO_ONLY_KEYS))
+            extra = {k: v for k, v in extra.items() if k in accepted or k in ZOO_ONLY_KEYS
+                     or (k == INIT_Q_NET and entry.algo_class == "AGDQN")}
+        bad = sorted(set(extra) - accepted - set(ZOO_ONLY_KEYS) - {INIT_Q_NET})
         if bad:
             raise StudyError(f"--set {entry.name}.{bad[0]}: {entry.algo_class} has no argument {bad[0]!r}")
+        if INIT_Q_NET in extra:
+            try:
+                check_init_q_net(extra[INIT_Q_NET], entry.algo_class)
+            except ValueError as error:
+                raise StudyError(f"--set {INIT_Q_NET}: {error}") from None
         for key, value in extra.items():
             _check_override_type(entry, target, key, value, parameters[key].default if key in parameters else None)
         config = _merge(config, extra)
