@@ -152,7 +152,7 @@ def test_remedies_and_ablations_studies_select_their_switches():
                               "saliency_target_nearest_bottom_up_centre", "saliency_slots_centre",
                               "saliency_slots_centre_16x9", "saliency_slots_centre_g8", "saliency_gist_centre",
                               "saliency_slots_centre_g16x16", "saliency_slots_centre_24x9",
-                              "saliency_centre_sweep_best", "saliency_centre_lr3e4"]
+                              "saliency_centre_sweep_best", "saliency_centre_lr3e4", "whole_frame_core"]
     assert all(spec.hyperparams["glimpse_diagnostics"] is True for spec in remedies.values())
     kwargs = {name: spec.hyperparams["policy_kwargs"] for name, spec in remedies.items()}
     # The paper's network is named (the policy's default has remedies); the spec pins every entry's remedies.
@@ -198,6 +198,10 @@ def test_remedies_and_ablations_studies_select_their_switches():
                                                                       if k != "learning_rate"}
     assert (sweep["learning_rate"], sweep["sequence_length"], sweep["burn_in"]) == (2.69e-4, 4, 0)
     assert sweep["n_steps"] == default["n_steps"] == 3
+    # AG-DQN's core on the whole frame: one fixed glimpse as large as the study's 64 px image, no emission.
+    whole = kwargs["whole_frame_core"]
+    assert (whole["n_glimpses"], whole["glimpse_size"], whole["remedies"]) == (1, 64, [])
+    assert whole["glimpse_kwargs"] == {"use_emission": False}
     assert kwargs["saliency_reinforce_centre"]["glimpse_kwargs"]["placement_noise"] == 0.2
     assert kwargs["saliency_reinforce_centre"]["remedies"] == ["saliency", "centre"]
     assert remedies["saliency_target_centre"].hyperparams["placement_target_coef"] == 1.0
@@ -226,6 +230,8 @@ def test_remedies_and_ablations_studies_select_their_switches():
     space = spaces.Box(0, 255, (3, 64, 64), np.uint8)
     for spec in [*remedies.values(), *ablations.values()]:
         AGDQNPolicy(space, spaces.Discrete(3), lambda _: 1e-4, **spec.hyperparams["policy_kwargs"])
+    encoder = AGDQNPolicy(space, spaces.Discrete(3), lambda _: 1e-4, **whole).q_net.encoder
+    assert encoder.init_locations.tolist() == [[0.0, 0.0]]  # the centre: the glimpse is the frame
 
 
 def test_a_remedies_run_records_where_its_glimpses_looked(tmp_path):

@@ -259,6 +259,12 @@ STUDIES: dict[str, list[StudyEntry]] = {
         _learning_lever("saliency_centre_sweep_best", "AG-DQN (default network), DRQN's sweep-best trial",
                         **SWEEP_BEST),
         _learning_lever("saliency_centre_lr3e4", "AG-DQN (default network), learning rate 3e-4", learning_rate=3e-4),
+        # Both levers left AG-DQN at the default's level (round 13), as did glimpses over the whole frame (round 12),
+        # and fixed glimpses never leave always-forward (docs/results/ablations). AG-DQN's core (Extraction Network,
+        # attention, gating, two LSTMs) fed the whole 64 px frame as one fixed glimpse: is DRQN's lead in the
+        # glimpses or in the core? (64 px: the CPU-sized task's frame.)
+        _remedy("whole_frame_core", "AG-DQN's core on the whole frame (one fixed 64 px glimpse)", remedies=[],
+                n_glimpses=1, glimpse_size=64, glimpse_kwargs={"use_emission": False}),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
