@@ -9,7 +9,7 @@ from sb3_agdqn import AGDQN
 from sb3_agdqn.experiments import build_specs, run_one
 from sb3_agdqn.experiments.ceiling import CeilingSpec, Imitation
 from sb3_agdqn.experiments.studies import StudyError
-from sb3_agdqn.experiments.warm_start import Q_NET_FILE, load_q_net
+from sb3_agdqn.experiments.warm_start import Q_NET_FILE, load_init_q_net
 
 # No gradient step within the budget: the trained model's weights must be the imitation's exactly.
 NO_TRAINING = dict(learning_starts=1000, buffer_size=400, batch_size=4, target_update_interval=100)
@@ -63,7 +63,7 @@ def test_a_network_that_does_not_match_is_refused_by_name(drqn_q_net, tmp_path):
     bad = tmp_path / "bad.pt"
     th.save([1, 2], bad)
     with pytest.raises(ValueError, match=r"not a q_net\.pt written by `ceiling`"):
-        load_q_net(AGDQN.load(_run_cold(tmp_path)), bad)
+        load_init_q_net(AGDQN.load(_run_cold(tmp_path)), bad)
 
 
 def _run_cold(tmp_path):

@@ -608,20 +608,20 @@ def _resolve(
         config["policy_kwargs"] = policy_kwargs
     config = _merge(config, entry.overrides)
     parameters = inspect.signature(algorithm_class(entry.algo_class).__init__).parameters
-    accepted = set(parameters)
+    # A warm start is the runner's, not an argument of the algorithm; only AGDQN has the Q-network it loads into.
+    accepted = set(parameters) | ({INIT_Q_NET} if entry.algo_class == "AGDQN" else set())
     for target in ("*", entry.name):
         extra = overrides.get(target, {})
         if target == "*":
-            extra = {k: v for k, v in extra.items() if k in accepted or k in ZOO_ONLY_KEYS
-                     or (k == INIT_Q_NET and entry.algo_class == "AGDQN")}
-        bad = sorted(set(extra) - accepted - set(ZOO_ONLY_KEYS) - {INIT_Q_NET})
-        if bad:
-            raise StudyError(f"--set {entry.name}.{bad[0]}: {entry.algo_class} has no argument {bad[0]!r}")
-        if INIT_Q_NET in extra:
+            extra = {k: v for k, v in extra.items() if k in accepted or k in ZOO_ONLY_KEYS}
+        if INIT_Q_NET in extra:  # before the unknown-key check: its own error says why an algorithm lacks it
             try:
                 check_init_q_net(extra[INIT_Q_NET], entry.algo_class)
             except ValueError as error:
                 raise StudyError(f"--set {INIT_Q_NET}: {error}") from None
+        bad = sorted(set(extra) - accepted - set(ZOO_ONLY_KEYS))
+        if bad:
+            raise StudyError(f"--set {entry.name}.{bad[0]}: {entry.algo_class} has no argument {bad[0]!r}")
         for key, value in extra.items():
             _check_override_type(entry, target, key, value, parameters[key].default if key in parameters else None)
         config = _merge(config, extra)

@@ -35,29 +35,26 @@ def save_q_net(q_net: th.nn.Module, path: Path, meta: dict[str, Any]) -> None:
     atomic_write(path, lambda tmp: th.save({"state_dict": state, "meta": meta}, tmp))
 
 
-def check_init_q_net(value: Any, algo_class: str) -> str:
+def check_init_q_net(value: Any, algo_class: str) -> None:
     """
     Validate an ``init_q_net`` override.
 
     :param value: the override's value
     :param algo_class: the entry's algorithm class name (only ``AGDQN`` has the recurrent Q-network to load into)
-    :return: the path, as given
     :raises ValueError: not a path to an existing file, or an algorithm without such a network
     """
     if algo_class != "AGDQN":
         raise ValueError(f"`{INIT_Q_NET}` warm-starts AGDQN's Q-network; {algo_class} has none to load into")
     if not isinstance(value, str) or not Path(value).is_file():
         raise ValueError(f"`{INIT_Q_NET}` must be the path of a {Q_NET_FILE} written by `ceiling`, got {value!r}")
-    return value
 
 
-def load_q_net(model: BaseAlgorithm, path: str | Path) -> dict[str, Any]:
+def load_init_q_net(model: BaseAlgorithm, path: str | Path) -> None:
     """
     Load the weights of :func:`save_q_net` into ``model``'s online and target Q-networks.
 
     :param model: an AGDQN model, freshly built
     :param path: a ``q_net.pt``
-    :return: the file's ``meta``
     :raises ValueError: the file is not such a file, or its network does not match the model's
     """
     data = th.load(path, map_location="cpu", weights_only=True)
@@ -72,4 +69,3 @@ def load_q_net(model: BaseAlgorithm, path: str | Path) -> dict[str, Any]:
         raise ValueError(f"`{INIT_Q_NET}` {path}: its network does not match this run's policy "
                          f"(built from {data.get('meta', {}).get('policy_kwargs')}): {error}") from None
     target.load_state_dict(q_net.state_dict())
-    return dict(data.get("meta", {}))

@@ -7,7 +7,6 @@ Reads ``runs/<algo>/seed_0/curve.csv`` here and the from-scratch seeds of ``../c
 ``success_rate.png`` here.
 """
 
-import csv
 from pathlib import Path
 
 import matplotlib
@@ -15,15 +14,16 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from sb3_agdqn.experiments.runs import read_curve
+
 HERE = Path(__file__).resolve().parent
 FROM_SCRATCH = HERE.parent / "comparison_default" / "runs"
 ALGOS = {"agdqn": ("AG-DQN (default network)", "tab:blue"), "drqn": ("DRQN", "tab:orange")}
 
 
 def read_success(curve: Path) -> tuple[list[float], list[float]]:
-    with curve.open() as f:
-        rows = list(csv.DictReader(f))
-    return [float(r["timesteps"]) for r in rows], [float(r["success_rate"]) for r in rows]
+    rows = read_curve(curve)
+    return [r["timesteps"] for r in rows], [r["success_rate"] for r in rows]
 
 
 def main() -> None:
