@@ -28,10 +28,9 @@ from stable_baselines3.common.utils import get_device
 from sb3_agdqn.common.policies import RecurrentQPolicy
 from sb3_agdqn.nets.agdqn.encoder import GlimpseNetworkEncoder, check_remedies
 from sb3_agdqn.nets.baselines.darqn import DARQNEncoder
-from sb3_agdqn.nets.baselines.drqn import FrameEncoder
+from sb3_agdqn.nets.baselines.drqn import NATURE_CNN_MIN_SIDE, FrameEncoder
 from sb3_agdqn.nets.core import RecurrentEncoder
 
-NATURE_CNN_MIN_SIDE = 36  # NatureCNN's 8/4, 4/2, 3/1 convolutions need at least 36x36 pixels
 # AGDQNPolicy's remedies when none are named: issue 16's winner over 3 seeds at 20k steps (docs/results/remedies),
 # 0.73 [0.70, 0.78] success on unseen layouts against the paper network's 0.58 [0.53, 0.62].
 DEFAULT_REMEDIES: tuple[str, ...] = ("saliency", "centre")

@@ -107,6 +107,16 @@ def _remedy(name: str, label: str, glimpses: int | None = None, **policy_kwargs:
     return StudyEntry(name, label, "agdqn", overrides=overrides, glimpses=glimpses)
 
 
+def _whole_frame(name: str, label: str, **glimpse_kwargs: Any) -> "StudyEntry":
+    # AG-DQN's core fed the whole frame (64 px, the CPU-sized task's) as one fixed glimpse, with the paper's remedies.
+    return _remedy(name, label, remedies=[], n_glimpses=1, glimpse_size=64,
+                   glimpse_kwargs={"use_emission": False, **glimpse_kwargs})
+
+
+# The Glimpse Network's fusion off: g_t = dense layers of [glimpse feature, h1_{t-1}], no attention, gates or locations.
+PLAIN_CORE: dict[str, Any] = dict(use_attention=False, use_gating=False, use_location_stream=False)
+
+
 def _learning_lever(name: str, label: str, **hyperparams: Any) -> "StudyEntry":
     # AGDQNPolicy's default network (remedies named, so the entry stays what it ran as) with other training values.
     overrides = {"glimpse_diagnostics": True, **hyperparams, "policy_kwargs": {"remedies": ["saliency", "centre"]}}
@@ -263,8 +273,16 @@ STUDIES: dict[str, list[StudyEntry]] = {
         # and fixed glimpses never leave always-forward (docs/results/ablations). AG-DQN's core (Extraction Network,
         # attention, gating, two LSTMs) fed the whole 64 px frame as one fixed glimpse: is DRQN's lead in the
         # glimpses or in the core? (64 px: the CPU-sized task's frame.)
-        _remedy("whole_frame_core", "AG-DQN's core on the whole frame (one fixed 64 px glimpse)", remedies=[],
-                n_glimpses=1, glimpse_size=64, glimpse_kwargs={"use_emission": False}),
+        _whole_frame("whole_frame_core", "AG-DQN's core on the whole frame (one fixed 64 px glimpse)"),
+        # That core reached 0.69 where DRQN reaches 0.85 (round 14): swap its parts for DRQN's one at a time. DRQN's
+        # NatureCNN convolutions as the Extraction Network; the attention, gating and location stream off (g_t is
+        # then dense layers of the glimpse feature and h1); both (what is left is AG-DQN's dense layers and h1 input).
+        _whole_frame("whole_frame_nature", "AG-DQN's whole-frame core, NatureCNN as Extraction Network",
+                     extraction_trunk="nature"),
+        _whole_frame("whole_frame_plain", "AG-DQN's whole-frame core without attention, gating, location stream",
+                     **PLAIN_CORE),
+        _whole_frame("whole_frame_nature_plain", "AG-DQN's whole-frame core, NatureCNN, no attention or gating",
+                     extraction_trunk="nature", **PLAIN_CORE),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),

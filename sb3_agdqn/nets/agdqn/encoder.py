@@ -159,6 +159,8 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
     :param extraction_first_stride: stride of the Extraction Network's first convolution. The default 2
         keeps AG-DQN cheaper than DRQN (16 glimpses of 32x32 on 227x227: 24.5 M MACs for the Extraction
         Network instead of 98 M with stride 1, against 80.8 M for NatureCNN; see docs/architecture.md)
+    :param extraction_trunk: ``"paper"`` (the conv/pool pairs) or ``"nature"`` (not in the paper: NatureCNN's
+        convolutions, DRQN's trunk, for glimpses of at least 36 px; see :class:`ExtractionNetwork`)
     :param attention_dim: size of the attention's reduced tokens and context vector
     :param n_heads: heads of the multi-head attention
     :param gating_hidden_dim: hidden size of the gating streams
@@ -205,6 +207,7 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         glimpse_features_dim: int = 128,
         extraction_channels: Sequence[int] = (32, 64),
         extraction_first_stride: int = 2,
+        extraction_trunk: str = "paper",
         attention_dim: int = 128,
         n_heads: int = 4,
         gating_hidden_dim: int = 128,
@@ -298,6 +301,7 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
             features_dim=glimpse_features_dim,
             channels=tuple(extraction_channels),
             first_stride=extraction_first_stride,
+            trunk=extraction_trunk,
         )
         self.attention = GlimpseAttention(
             glimpse_features_dim, hidden_dim, embed_dim=attention_dim, n_heads=n_heads, use_attention=use_attention,

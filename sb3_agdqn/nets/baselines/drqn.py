@@ -6,6 +6,8 @@ from torch import nn
 
 from sb3_agdqn.nets.core import EncoderDiagnostics, RecurrentEncoder, RecurrentState
 
+NATURE_CNN_MIN_SIDE = 36  # NatureCNN's 8/4, 4/2, 3/1 convolutions need at least 36x36 pixels
+
 
 class FrameEncoder(RecurrentEncoder):
     """
