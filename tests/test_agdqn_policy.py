@@ -185,6 +185,27 @@ def test_save_and_load(tmp_path) -> None:
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
 
 
+def test_whole_frame_nature_core_trains_saves_and_loads(tmp_path) -> None:
+    # The remedies study's whole_frame_nature probe at test size: one fixed glimpse as large as the image, read by
+    # NatureCNN's convolutions (DRQN's trunk), with the fusion switched off as in whole_frame_nature_plain.
+    glimpse_kwargs = {**policy_kwargs_for("AGDQNPolicy")["glimpse_kwargs"], "use_emission": False,
+                      "extraction_trunk": "nature", "use_attention": False, "use_gating": False,
+                      "use_location_stream": False}
+    kwargs = dict(policy_kwargs_for("AGDQNPolicy"), n_glimpses=1, glimpse_size=IMAGE, remedies=[],
+                  glimpse_kwargs=glimpse_kwargs)
+    model = make_model(policy_kwargs=kwargs)
+    model.learn(40)
+    assert model._n_updates > 0
+    obs = random_obs(model.policy.observation_space, 1, 4, seed=3).numpy()
+    actions, _ = _rollout(model.predict, obs)
+    model.save(tmp_path / "model.zip")
+    loaded = AGDQN.load(tmp_path / "model.zip")
+    assert loaded.policy.q_net.encoder.extraction.trunk == "nature"
+    np.testing.assert_array_equal(np.array(actions), np.array(_rollout(loaded.predict, obs)[0]))
+    with pytest.raises(ValueError, match="`extraction_trunk='nature'` needs glimpses of at least 36 x 36 pixels"):
+        make_policy(glimpse_kwargs={"extraction_trunk": "nature"})
+
+
 # ------------------------------------------------------------------------------------------------ Table 2
 @pytest.mark.parametrize(
     ("glimpse_size", "n_glimpses", "coverage"),

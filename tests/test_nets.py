@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch as th
 import torch.nn.functional as F
+from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
 from sb3_agdqn.nets.agdqn.attention import GlimpseAttention
@@ -194,6 +195,25 @@ def test_extraction_many_layers_small_glimpse_and_errors() -> None:
         net(th.rand(2, 3, 16, 16))
     with pytest.raises(ValueError, match="kernel_size"):
         ExtractionNetwork(3, 8, kernel_size=4)
+
+
+def test_extraction_nature_trunk_is_drqns_convolutions() -> None:
+    net = ExtractionNetwork(3, 64, features_dim=32, trunk="nature")
+    convs = [m for m in net.cnn.modules() if isinstance(m, nn.Conv2d)]
+    assert [(m.out_channels, m.kernel_size, m.stride) for m in convs] == [(32, (8, 8), (4, 4)), (64, (4, 4), (2, 2)),
+                                                                          (64, (3, 3), (1, 1))]
+    assert not any(isinstance(m, nn.MaxPool2d) for m in net.cnn.modules())
+    assert net.linear[0].in_features == 64 * 4 * 4  # 64 -> 15 -> 6 -> 4
+    assert net(th.rand(2, 5, 3, 64, 64)).shape == (2, 5, 32)
+    # The paper's trunk keeps its parameter names (old checkpoints load).
+    assert "cnn.0.weight" in ExtractionNetwork(3, 16).state_dict()
+
+
+def test_extraction_trunk_errors() -> None:
+    with pytest.raises(ValueError, match=r"`extraction_trunk` must be one of \('paper', 'nature'\), got 'resnet'"):
+        ExtractionNetwork(3, 64, trunk="resnet")
+    with pytest.raises(ValueError, match="needs glimpses of at least 36 x 36 pixels, got 16 x 16"):
+        ExtractionNetwork(3, 16, trunk="nature")
 
 
 def extraction_macs_by_hand(c: int, g: int, channels: tuple[int, ...], k: int, features_dim: int) -> int:
