@@ -1,5 +1,6 @@
 """Warm starts from an imitation run: ``ceiling`` writes ``q_net.pt``, ``compare --set init_q_net:<file>`` loads it."""
 
+import hashlib
 import json
 
 import pytest
@@ -9,7 +10,7 @@ from sb3_agdqn import AGDQN
 from sb3_agdqn.experiments import build_specs, run_one
 from sb3_agdqn.experiments.ceiling import CeilingSpec, Imitation
 from sb3_agdqn.experiments.studies import StudyError
-from sb3_agdqn.experiments.warm_start import Q_NET_FILE, load_init_q_net
+from sb3_agdqn.experiments.warm_start import INIT_RECORD, Q_NET_FILE, load_init_q_net
 
 # No gradient step within the budget: the trained model's weights must be the imitation's exactly.
 NO_TRAINING = dict(learning_starts=1000, buffer_size=400, batch_size=4, target_update_interval=100)
@@ -45,6 +46,10 @@ def test_a_run_starts_from_the_imitated_weights_and_keeps_the_path_in_its_spec(d
     run_one(spec, tmp_path, verbose=0)
     run_dir = tmp_path / spec.run_id
     assert json.loads((run_dir / "spec.json").read_text())["hyperparams"]["init_q_net"] == str(drqn_q_net)
+    # The machine's path alone does not identify the weights once the runs are copied: the record does.
+    record = json.loads((run_dir / INIT_RECORD).read_text())
+    assert record["sha256"] == hashlib.sha256(drqn_q_net.read_bytes()).hexdigest()
+    assert record["path"] == str(drqn_q_net) and record["meta"]["policy"] == "DRQNPolicy"
     model = AGDQN.load(run_dir / "model.zip")
     imitated = th.load(drqn_q_net, weights_only=True)["state_dict"]
     for net in (model.q_net, model.q_net_target):
@@ -52,7 +57,9 @@ def test_a_run_starts_from_the_imitated_weights_and_keeps_the_path_in_its_spec(d
         assert state.keys() == imitated.keys()
         assert all(th.equal(state[k], imitated[k]) for k in imitated)
     # The same run without the warm start starts elsewhere: the comparison above can fail.
-    cold_state = AGDQN.load(_run_cold(tmp_path)).q_net.state_dict()
+    cold_dir = _run_cold(tmp_path).parent
+    assert not (cold_dir / INIT_RECORD).exists()
+    cold_state = AGDQN.load(cold_dir / "model.zip").q_net.state_dict()
     assert not all(th.equal(cold_state[k], imitated[k]) for k in imitated)
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 from sb3_agdqn.experiments.runs import GITIGNORE
 from sb3_agdqn.experiments.studies import build_specs
 
-COPIED = ("curve.csv", "evaluations.npz", "final.json", "glimpses.csv", "model.zip")
+COPIED = ("curve.csv", "evaluations.npz", "final.json", "glimpses.csv", "init_q_net.json", "model.zip")
 IGNORED = ("study", "name", "label")  # what a copy is allowed to change
 
 

@@ -54,7 +54,7 @@ from sb3_agdqn.common.glimpse_usage import GlimpseUsageRecorder, record_glimpse_
 from sb3_agdqn.experiments.envs import make_eval_env, make_train_env, restart_eval_env
 from sb3_agdqn.experiments.executors import BackendError, Crashed, check_backend, run_calls
 from sb3_agdqn.experiments.locks import LOCK_TIMEOUT_S, Heartbeat, RunLocked, acquire_lock, release_lock
-from sb3_agdqn.experiments.warm_start import INIT_Q_NET, load_init_q_net
+from sb3_agdqn.experiments.warm_start import INIT_Q_NET, INIT_RECORD, load_init_q_net
 
 ALGORITHM_CLASSES: dict[str, str] = {
     "AGDQN": "sb3_agdqn.agdqn.agdqn:AGDQN",
@@ -627,8 +627,9 @@ def _load_or_create(
         hyperparams = dict(spec.hyperparams)
         init_q_net = hyperparams.pop(INIT_Q_NET, None)
         model = cls(spec.policy, train_env, seed=spec.seed, device=device, verbose=0, **materialize(hyperparams))
+        (run.dir / INIT_RECORD).unlink(missing_ok=True)
         if init_q_net is not None:
-            load_init_q_net(model, init_q_net)
+            write_json(run.dir / INIT_RECORD, load_init_q_net(model, init_q_net))
         return model, None
     if rng is not None:
         restore_rng_state(rng, model)  # the random streams go on where the checkpoint left them (load re-seeds)

@@ -7,9 +7,12 @@ improve on the imitated policy?). The imitation trains the Q-head as action logi
 start on the wrong scale; the features and the greedy policy are what carry over.
 
 ``ceiling`` writes ``q_net.pt`` beside each run's ``result.json``; ``compare --set init_q_net:<that file>`` starts from
-it (the key is kept in the run's ``spec.json``, so the warm start is part of its provenance).
+it (the key is kept in the run's ``spec.json``, so the warm start is part of its provenance). The path there is the
+machine's own; the run folder's ``init_q_net.json`` adds the file's sha256 and what built it, so the weights stay
+identifiable wherever the runs are copied.
 """
 
+import hashlib
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +24,7 @@ from sb3_agdqn.common.checkpoints import atomic_write
 # The experiments-only hyperparameter that names the weights (not an argument of the algorithm).
 INIT_Q_NET = "init_q_net"
 Q_NET_FILE = "q_net.pt"
+INIT_RECORD = "init_q_net.json"  # in a warm-started run's folder
 
 
 def save_q_net(q_net: th.nn.Module, path: Path, meta: dict[str, Any]) -> None:
@@ -49,12 +53,13 @@ def check_init_q_net(value: Any, algo_class: str) -> None:
         raise ValueError(f"`{INIT_Q_NET}` must be the path of a {Q_NET_FILE} written by `ceiling`, got {value!r}")
 
 
-def load_init_q_net(model: BaseAlgorithm, path: str | Path) -> None:
+def load_init_q_net(model: BaseAlgorithm, path: str | Path) -> dict[str, Any]:
     """
     Load the weights of :func:`save_q_net` into ``model``'s online and target Q-networks.
 
     :param model: an AGDQN model, freshly built
     :param path: a ``q_net.pt``
+    :return: the record of :data:`INIT_RECORD`: the path, the file's sha256 and the ``meta`` it was saved with
     :raises ValueError: the file is not such a file, or its network does not match the model's
     """
     data = th.load(path, map_location="cpu", weights_only=True)
@@ -69,3 +74,5 @@ def load_init_q_net(model: BaseAlgorithm, path: str | Path) -> None:
         raise ValueError(f"`{INIT_Q_NET}` {path}: its network does not match this run's policy "
                          f"(built from {data.get('meta', {}).get('policy_kwargs')}): {error}") from None
     target.load_state_dict(q_net.state_dict())
+    digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    return {"path": str(path), "sha256": digest, "meta": data.get("meta", {})}
