@@ -501,8 +501,8 @@ def test_report_writes_plots_table_and_summary(tiny_study, capsys):
     assert main(["report", "--out", str(root)]) == 0
     text = (root / "results.md").read_text()
     for expected in ("| Double DQN | 2/2 |", "| DRQN | 2/2 |", "*random policy*", "*forward policy*",
-                     "*optimal policy*", "steps to 50% success", "![success_rate.png](success_rate.png)",
-                     "## Ranking (success rate)"):
+                     "*optimal policy*", "steps to 60% success", "steps to 80% success",
+                     "![success_rate.png](success_rate.png)", "## Ranking (success rate)"):
         assert expected in text
     for name in ("discounted_return.png", "success_rate.png", "flight_distance.png", "success_rate_wallclock.png"):
         assert (root / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -520,6 +520,13 @@ def test_report_writes_plots_table_and_summary(tiny_study, capsys):
                                           "flight_distance": 1.0, "collision_rate": 1.0}}))
     assert main(["report", "--out", str(root), "--anchors", str(anchors), "--thresholds", "0.5"]) == 0
     assert "*forward policy*" not in (root / "results.md").read_text()
+    # A threshold a scripted policy already reaches is called out; one above it is not.
+    tmp.write_text(json.dumps({"forward": {"discounted_return": 5.0, "return": 5.0, "success_rate": 0.525,
+                                           "flight_distance": 9.0, "collision_rate": 0.475}}))
+    assert main(["report", "--out", str(root), "--anchors", str(anchors), "--thresholds", "0.5", "0.6"]) == 0
+    notes = [line for line in (root / "results.md").read_text().splitlines() if line.startswith("Note:")]
+    assert notes == ["Note: 50% success is reached by the forward (0.525) policy alone: reaching it says little "
+                     "(choose thresholds with `--thresholds`)."]
     # The anchors.json a report writes is accepted as it is; a file missing a metric is named.
     assert main(["report", "--out", str(root), "--anchors", str(root / "anchors.json"), "--thresholds", "0.5"]) == 0
     assert "*forward policy*" in (root / "results.md").read_text()

@@ -7,7 +7,7 @@ Command line of the experiments::
                                             [--address auto|HOST:PORT] [--lock-timeout 600]
                                             [--steps 50000] [--eval-freq 2500] [--eval-episodes 20]
                                             [--image-size 64] [--set learning_starts:2000] [--out DIR]
-    python -m sb3_agdqn.experiments report  --study comparison [--out DIR] [--thresholds 0.5 0.9]
+    python -m sb3_agdqn.experiments report  --study comparison [--out DIR] [--thresholds 0.6 0.8]
     python -m sb3_agdqn.experiments failures --study comparison [--out DIR] [--episodes 100]
     python -m sb3_agdqn.experiments ceiling --encoders drqn cnn --seeds 0 1 2 [--env-set fov=120] [--out DIR]
                                             [--iterations 6] [--layouts 250] [--grad-steps 250] [--workers 2]
@@ -32,7 +32,7 @@ from sb3_agdqn.experiments.ceiling import ENCODERS, CeilingError, CeilingSpec, p
 from sb3_agdqn.experiments.executors import BACKENDS, resolve_backend
 from sb3_agdqn.experiments.failures import failures_markdown, study_failures
 from sb3_agdqn.experiments.locks import LOCK_TIMEOUT_S
-from sb3_agdqn.experiments.report import ReportError, make_report, read_anchors
+from sb3_agdqn.experiments.report import DEFAULT_THRESHOLDS, ReportError, make_report, read_anchors
 from sb3_agdqn.experiments.runs import RunSpecMismatch, check_device, run_study
 from sb3_agdqn.experiments.studies import DEFAULT_ENV_ID, STUDIES, StudyError, build_specs, describe, parse_set
 from sb3_agdqn.experiments.zoo_layout import ExportError, export_zoo
@@ -120,8 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--study", type=_study, default="comparison")
     report.add_argument("--out", type=Path, help="study folder (default docs/results/<study>)")
     report.add_argument("--runs", type=Path, help="runs folder (default <out>/runs)")
-    report.add_argument("--thresholds", nargs="+", type=float, default=[0.5, 0.9],
-                        help="success rates of the steps/time-to-reach columns")
+    report.add_argument("--thresholds", nargs="+", type=float, default=list(DEFAULT_THRESHOLDS),
+                        help="success rates of the steps/time-to-reach columns (default: %(default)s; always-forward "
+                             "flies 52.5%% of the CPU-sized task's evaluation layouts)")
     report.add_argument("--anchors", type=Path, help="JSON {policy: {metric: value}} instead of computing them")
     report.add_argument("--no-anchors", action="store_true", help="do not compute the env's anchors")
 

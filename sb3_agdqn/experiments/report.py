@@ -101,7 +101,13 @@ def _stat(values: list[float], seed: int) -> dict[str, Any]:
     return dict(mean=float(array.mean()), ci=[low, high], iqm=iqm(array), per_seed=[float(v) for v in values])
 
 
-def summarize(groups: dict[str, list[Run]], thresholds: tuple[float, ...] = (0.5, 0.9)) -> dict[str, Any]:
+# Success rates of the speed table. On the CPU-sized task always-forward flies 52.5% of the evaluation layouts
+# (docs/results/comparison_cpu_task2/anchors.json), so 50% only says a run learned to fly straight; 60% says it left
+# that policy, 80% that it reached DRQN's level.
+DEFAULT_THRESHOLDS = (0.6, 0.8)
+
+
+def summarize(groups: dict[str, list[Run]], thresholds: tuple[float, ...] = DEFAULT_THRESHOLDS) -> dict[str, Any]:
     """
     Final values, wall-clock and threshold crossings per algorithm (final = the last evaluation of each
     finished run).
@@ -278,6 +284,18 @@ def _cell(stat: dict[str, Any], digits: int = 2) -> str:
     return f"{_fmt(stat['mean'], digits)} [{_fmt(low, digits)}, {_fmt(high, digits)}]"
 
 
+def _thresholds_below_anchors(thresholds: tuple[float, ...], anchors: dict[str, Any]) -> list[str]:
+    """A warning for each threshold a scripted anchor policy (always-forward, random) already reaches."""
+    lines = []
+    for t in thresholds:
+        reached = [f"{name} ({values['success_rate']:.3g})" for name, values in anchors.items()
+                   if name != "optimal" and values.get("success_rate", 0.0) >= t]
+        if reached:
+            lines.append(f"Note: {100 * t:g}% success is reached by the {', '.join(reached)} policy alone: reaching it "
+                         f"says little (choose thresholds with `--thresholds`).")
+    return lines + ([""] if lines else [])
+
+
 def markdown(summary: dict[str, Any], anchors: dict[str, Any], gamma: float, meta: dict[str, Any],
              figures: list[str], thresholds: tuple[float, ...],
              summary_ranking: list[dict[str, Any]] | None = None) -> str:
@@ -332,6 +350,7 @@ def markdown(summary: dict[str, Any], anchors: dict[str, Any], gamma: float, met
     lines += ["", "Steps and times to a success rate are means over the runs that reached it (first evaluation at "
               "or above it); wall-clock is training time only (evaluation and checkpoints excluded), one torch "
               "thread per run, two runs in parallel on the machine's cores.", ""]
+    lines += _thresholds_below_anchors(thresholds, anchors)
     lines += ["## Configs", ""]
     for entry in summary.values():
         kwargs = entry["hyperparams"].get("policy_kwargs")
@@ -382,7 +401,7 @@ def agreement_markdown(rows: list[dict[str, Any]], names: list[str], metric: str
 def make_report(
     out_dir: Path,
     runs_root: Path | None = None,
-    thresholds: tuple[float, ...] = (0.5, 0.9),
+    thresholds: tuple[float, ...] = DEFAULT_THRESHOLDS,
     anchors: dict[str, Any] | None = None,
     with_anchors: bool = True,
 ) -> dict[str, Any]:
