@@ -160,15 +160,19 @@ def _rollout(predict, obs: np.ndarray) -> tuple[list[np.ndarray], tuple[np.ndarr
     return actions, state
 
 
-def test_save_and_load(tmp_path) -> None:
-    model = make_model()
+def _trained_saved_and_loaded(model: AGDQN, path, seed: int = 2):
+    """``model`` after a short learn, the same model loaded from its zip, an observation sequence and its rollout."""
     model.learn(40)
     assert model._n_updates > 0
-    obs = random_obs(model.policy.observation_space, 1, 5, seed=2).numpy()
+    obs = random_obs(model.policy.observation_space, 1, 5, seed=seed).numpy()
     actions, state = _rollout(model.predict, obs)
+    model.save(path)
+    return AGDQN.load(path), obs, actions, state
 
-    model.save(tmp_path / "model.zip")
-    loaded = AGDQN.load(tmp_path / "model.zip")
+
+def test_save_and_load(tmp_path) -> None:
+    model = make_model()
+    loaded, obs, actions, state = _trained_saved_and_loaded(model, tmp_path / "model.zip")
     assert isinstance(loaded.policy, AGDQNPolicy)
     assert loaded.policy.state_shapes == model.policy.state_shapes
     loaded_actions, loaded_state = _rollout(loaded.predict, obs)
@@ -193,13 +197,7 @@ def test_whole_frame_nature_core_trains_saves_and_loads(tmp_path) -> None:
                       "use_location_stream": False}
     kwargs = dict(policy_kwargs_for("AGDQNPolicy"), n_glimpses=1, glimpse_size=IMAGE, remedies=[],
                   glimpse_kwargs=glimpse_kwargs)
-    model = make_model(policy_kwargs=kwargs)
-    model.learn(40)
-    assert model._n_updates > 0
-    obs = random_obs(model.policy.observation_space, 1, 4, seed=3).numpy()
-    actions, _ = _rollout(model.predict, obs)
-    model.save(tmp_path / "model.zip")
-    loaded = AGDQN.load(tmp_path / "model.zip")
+    loaded, obs, actions, _ = _trained_saved_and_loaded(make_model(policy_kwargs=kwargs), tmp_path / "model.zip", 3)
     assert loaded.policy.q_net.encoder.extraction.trunk == "nature"
     np.testing.assert_array_equal(np.array(actions), np.array(_rollout(loaded.predict, obs)[0]))
     with pytest.raises(ValueError, match="`extraction_trunk='nature'` needs glimpses of at least 36 x 36 pixels"):
