@@ -333,9 +333,10 @@ def test_slots_refuse_another_number_of_glimpses() -> None:
      dict(remedies=("where", "centre")), dict(remedies=("saliency", "slots", "centre")),
      dict(emission_lr_multiplier=5.0), dict(remedies=PAPER_SUITE, emission_lr_multiplier=5.0,
                                              glimpse_kwargs={"gist_to_gating": True}),
-     dict(remedies=("gist", "detach"), glimpse_kwargs={"gist_timing": "current"})],
+     dict(remedies=("gist", "detach"), glimpse_kwargs={"gist_timing": "current"}),
+     dict(remedies=("saliency", "centre"), glimpse_kwargs={"weight_init": "orthogonal"})],
     ids=["detach", "gist", "centre", "retina", "where_centre", "saliency_slots_centre", "emission_lr", "all",
-         "gist_current"],
+         "gist_current", "saliency_centre_orthogonal"],
 )
 def test_save_load_round_trip_with_each_switch(tmp_path, policy: dict) -> None:
     remedies = tuple(policy.pop("remedies", ()))
@@ -376,6 +377,8 @@ def test_save_load_round_trip_with_each_switch(tmp_path, policy: dict) -> None:
         (dict(remedies=["gist"], glimpse_kwargs={"gist_timing": "later"}), "`gist_timing` must be one of"),
         (dict(remedies=["gist"], glimpse_kwargs={"gist_timing": "current", "use_second_lstm": False}),
          "needs the second LSTM"),
+        (dict(glimpse_kwargs={"weight_init": "xavier"}), r"`weight_init` must be one of \('default', 'orthogonal'\)"),
+        (dict(glimpse_kwargs={"extraction_trunk": "nature"}), "`extraction_trunk='nature'` needs glimpses of at least"),
     ],
 )
 def test_bad_switch_values_raise_clear_errors(policy: dict, message: str) -> None:
@@ -384,6 +387,28 @@ def test_bad_switch_values_raise_clear_errors(policy: dict, message: str) -> Non
     kwargs.update(policy)
     with pytest.raises(ValueError, match=message):
         AGDQNPolicy(image_space(), spaces.Discrete(3), lambda _: 1e-3, **kwargs)
+
+
+# ------------------------------------------------------------------------------------------- weight init
+def test_orthogonal_init_touches_the_glimpse_network_alone_and_keeps_the_frame_signal() -> None:
+    default, orthogonal = make_policy(("saliency", "centre")), make_policy(
+        ("saliency", "centre"), glimpse_kwargs={"weight_init": "orthogonal"})
+    before, after = default.q_net.state_dict(), orthogonal.q_net.state_dict()
+    changed = {key.split(".")[1] for key in before if not th.equal(before[key], after[key])}
+    assert changed == {"extraction", "attention", "gating"}  # emitter, LSTMs and Q head: the default draws
+    weight = orthogonal.q_net.encoder.gating.final[0].weight  # (out, in), out > in: orthogonal columns
+    th.testing.assert_close(weight.t() @ weight, 2.0 * th.eye(weight.shape[1]), atol=1e-5, rtol=0)
+    assert not orthogonal.q_net.encoder.extraction.linear[0].bias.any()
+    # The reason for it: with PyTorch's defaults, LSTM1's input barely depends on the frame.
+    obs = random_obs(16, 1, seed=4)
+    spread = {}
+    for name, policy in (("default", default), ("orthogonal", orthogonal)):
+        q_net = policy.q_net
+        with th.no_grad():
+            encoded = q_net.encoder.encode_frames(q_net.preprocess(obs)[:, 0])
+            features = q_net.encoder.attend(encoded, q_net.initial_state(16))
+        spread[name] = float(features.std(0).mean())
+    assert spread["orthogonal"] > 5 * spread["default"]
 
 
 def test_encoder_alone_refuses_an_unknown_remedy() -> None:

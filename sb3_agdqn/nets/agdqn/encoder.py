@@ -71,6 +71,7 @@ from sb3_agdqn.nets.core import (
     replace_state,
     state_field,
 )
+from sb3_agdqn.nets.initialization import check_weight_init, orthogonal_init_
 
 
 class GlimpseState(NamedTuple):
@@ -193,6 +194,9 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
     :param placement_target_bottom_up: remedy "saliency": the placement target (``AGDQN(placement_target_coef)``)
         supervises the frame's part of the targeted glimpse's map (:meth:`SaliencyEmission.bottom_up_logits`,
         without the memory's top-down map) instead of the whole map, so that it must be met from the frame itself
+    :param weight_init: ``"default"`` (PyTorch's, as the paper's code would have) or ``"orthogonal"`` (not in the paper:
+        SB3's ``ortho_init`` for the layers between the pixels and LSTM1, the Extraction Network, the Attention and the
+        Gating Mechanism; the emitters, the gist and the LSTMs keep theirs; :mod:`sb3_agdqn.nets.initialization`)
     """
 
     uses_hidden = True
@@ -231,8 +235,10 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         saliency_gain: float = 1.0,
         placement_noise: float = 0.0,
         placement_target_bottom_up: bool = False,
+        weight_init: str = "default",
     ) -> None:
         remedies = check_remedies(remedies)
+        weight_init = check_weight_init(weight_init)
         placement_noise = check_placement_noise(placement_noise)
         if n_glimpses < 1:
             raise ValueError(f"`n_glimpses` must be >= 1, got {n_glimpses}")
@@ -348,6 +354,12 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
                 init_locations=self.init_locations,
                 extent=extent,
             )
+        self.weight_init = weight_init
+        if weight_init == "orthogonal":
+            # On a fork of the random stream: every other layer (here and after: LSTM1, the Q head) keeps the draws
+            # it has with the default init, so the switch changes these layers alone.
+            with th.random.fork_rng(devices=[]):
+                orthogonal_init_((self.extraction, self.attention, self.gating))
         self.state_type = GlimpseState if use_second_lstm else GlimpseStateWithoutLSTM2
         # The current-frame emitters' L_t from attend, for advance() of the same step (not recomputed).
         self._emitted: tuple[tuple[int, tuple[int, ...], tuple[int, ...]], th.Tensor] | None = None

@@ -1,0 +1,40 @@
+"""
+Weight initialisations a network can be built with (not in the paper, which does not give one).
+
+``"default"`` keeps PyTorch's per-layer defaults (uniform in +-1/sqrt(fan_in), the scale SB3's DQN trains with).
+Through a stack of such layers with ReLUs the part of the output that depends on the input shrinks by a few times
+per layer while the biases stay, so a deep stack starts out nearly constant across its inputs: at initialisation
+the input of AG-DQN's LSTM1 varies across the frames of an episode about 20 times less than DRQN's when both read
+the whole 64 px frame (issue 16). ``"orthogonal"`` is SB3's ``ortho_init`` for a features extractor
+(:meth:`stable_baselines3.common.policies.BaseModel.init_weights`: orthogonal weights with gain sqrt(2), zero
+biases), applied to every linear and convolutional layer and to the multi-head attention's input projection.
+"""
+
+import math
+from collections.abc import Iterable
+
+from torch import nn
+
+WEIGHT_INITS = ("default", "orthogonal")
+RELU_GAIN = math.sqrt(2.0)
+
+
+def check_weight_init(value: object) -> str:
+    """``value`` if it names an initialisation of :data:`WEIGHT_INITS`, else a ``ValueError`` saying what is allowed."""
+    if not isinstance(value, str) or value not in WEIGHT_INITS:
+        raise ValueError(f"`weight_init` must be one of {WEIGHT_INITS}, got {value!r}")
+    return value
+
+
+def orthogonal_init_(modules: Iterable[nn.Module], gain: float = RELU_GAIN) -> None:
+    """Orthogonal weights (``gain``), zero biases: the linear, convolutional and attention layers in ``modules``."""
+    for root in modules:
+        for module in root.modules():
+            if isinstance(module, (nn.Linear, nn.Conv2d)):
+                nn.init.orthogonal_(module.weight, gain=gain)
+                if module.bias is not None:
+                    nn.init.zeros_(module.bias)
+            elif isinstance(module, nn.MultiheadAttention) and module.in_proj_weight is not None:
+                nn.init.orthogonal_(module.in_proj_weight, gain=gain)
+                if module.in_proj_bias is not None:
+                    nn.init.zeros_(module.in_proj_bias)
