@@ -289,6 +289,11 @@ STUDIES: dict[str, list[StudyEntry]] = {
         _whole_frame("whole_frame_ortho", "AG-DQN's whole-frame core, orthogonal init", weight_init="orthogonal"),
         _remedy("saliency_centre_ortho", "AG-DQN (default network), orthogonal init of the Glimpse Network",
                 remedies=["saliency", "centre"], glimpse_kwargs={"weight_init": "orthogonal"}),
+        # Without its attention, gates and location stream the whole-frame core flies as DRQN does over 100 episodes
+        # (81% and 9% forward into an obstacle, against 83% and 9%; round 15). The default's 4 glimpses with that
+        # plain fusion, their tokens kept apart (slots) since a mean over glimpses cannot say which one saw what.
+        _remedy("saliency_slots_plain_centre", "AG-DQN, saliency placement, tokens kept apart, no attention or gates",
+                remedies=["saliency", "slots", "centre"], glimpse_kwargs=PLAIN_CORE),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
