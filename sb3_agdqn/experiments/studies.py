@@ -294,6 +294,10 @@ STUDIES: dict[str, list[StudyEntry]] = {
         # plain fusion, their tokens kept apart (slots) since a mean over glimpses cannot say which one saw what.
         _remedy("saliency_slots_plain_centre", "AG-DQN, saliency placement, tokens kept apart, no attention or gates",
                 remedies=["saliency", "slots", "centre"], glimpse_kwargs=PLAIN_CORE),
+        # With the orthogonal init the whole-frame core flew 0.925 at 4k steps (round 15, seed 0). Table 2's setting 5
+        # (16 x 9 px at 64 px, the paper's main run), tokens kept apart, the best glimpse entry of round 11, with it.
+        _remedy("saliency_slots_centre_16x9_ortho", "AG-DQN 16 x 9 px (Table 2 #5), tokens kept apart, orthogonal init",
+                glimpses=5, remedies=["saliency", "slots", "centre"], glimpse_kwargs={"weight_init": "orthogonal"}),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
