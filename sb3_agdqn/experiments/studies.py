@@ -284,7 +284,7 @@ STUDIES: dict[str, list[StudyEntry]] = {
         _whole_frame("whole_frame_nature_plain", "AG-DQN's whole-frame core, NatureCNN, no attention or gating",
                      extraction_trunk="nature", **PLAIN_CORE),
         # At initialisation the input of LSTM1 varies across an episode's frames ~20x less for the whole-frame core
-        # than for DRQN (PyTorch's default init through 5-6 dense layers; sb3_agdqn/nets/initialization.py): SB3's
+        # than for DRQN (PyTorch's default init through 7-8 layers; sb3_agdqn/nets/initialization.py): SB3's
         # ortho_init for the layers between the pixels and LSTM1, on the whole-frame core and on the default network.
         _whole_frame("whole_frame_ortho", "AG-DQN's whole-frame core, orthogonal init", weight_init="orthogonal"),
         _remedy("saliency_centre_ortho", "AG-DQN (default network), orthogonal init of the Glimpse Network",

@@ -6,13 +6,14 @@ Through a stack of such layers with ReLUs the part of the output that depends on
 per layer while the biases stay, so a deep stack starts out nearly constant across its inputs: at initialisation
 the input of AG-DQN's LSTM1 varies across the frames of an episode about 20 times less than DRQN's when both read
 the whole 64 px frame (issue 16). ``"orthogonal"`` is SB3's ``ortho_init`` for a features extractor
-(:meth:`stable_baselines3.common.policies.BaseModel.init_weights`: orthogonal weights with gain sqrt(2), zero
+(:meth:`stable_baselines3.common.policies.BasePolicy.init_weights`: orthogonal weights with gain sqrt(2), zero
 biases), applied to every linear and convolutional layer and to the multi-head attention's input projection.
 """
 
 import math
 from collections.abc import Iterable
 
+from stable_baselines3.common.policies import BasePolicy
 from torch import nn
 
 WEIGHT_INITS = ("default", "orthogonal")
@@ -31,9 +32,7 @@ def orthogonal_init_(modules: Iterable[nn.Module], gain: float = RELU_GAIN) -> N
     for root in modules:
         for module in root.modules():
             if isinstance(module, (nn.Linear, nn.Conv2d)):
-                nn.init.orthogonal_(module.weight, gain=gain)
-                if module.bias is not None:
-                    nn.init.zeros_(module.bias)
+                BasePolicy.init_weights(module, gain=gain)  # SB3's own ortho_init step, in this traversal order
             elif isinstance(module, nn.MultiheadAttention) and module.in_proj_weight is not None:
                 nn.init.orthogonal_(module.in_proj_weight, gain=gain)
                 if module.in_proj_bias is not None:

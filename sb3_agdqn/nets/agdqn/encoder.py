@@ -354,7 +354,6 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
                 init_locations=self.init_locations,
                 extent=extent,
             )
-        self.weight_init = weight_init
         if weight_init == "orthogonal":
             # On a fork of the random stream: every other layer (here and after: LSTM1, the Q head) keeps the draws
             # it has with the default init, so the switch changes these layers alone.
