@@ -298,6 +298,11 @@ STUDIES: dict[str, list[StudyEntry]] = {
         # (16 x 9 px at 64 px, the paper's main run), tokens kept apart, the best glimpse entry of round 11, with it.
         _remedy("saliency_slots_centre_16x9_ortho", "AG-DQN 16 x 9 px (Table 2 #5), tokens kept apart, orthogonal init",
                 glimpses=5, remedies=["saliency", "slots", "centre"], glimpse_kwargs={"weight_init": "orthogonal"}),
+        # 16 glimpses of 16 px tile the frame, as the whole-frame core's one glimpse covers it, yet got 0.74 where the
+        # ortho whole-frame core got 0.82 (rounds 12, 15): is it the tiling into patches, or the init?
+        _remedy("saliency_slots_centre_g16x16_ortho", "AG-DQN 16 x 16 px (the whole frame), tokens kept apart, "
+                "orthogonal init", remedies=["saliency", "slots", "centre"], n_glimpses=16,
+                glimpse_kwargs={"weight_init": "orthogonal"}),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
