@@ -155,7 +155,8 @@ def test_remedies_and_ablations_studies_select_their_switches():
                               "saliency_centre_sweep_best", "saliency_centre_lr3e4", "whole_frame_core",
                               "whole_frame_nature", "whole_frame_plain", "whole_frame_nature_plain",
                               "whole_frame_ortho", "saliency_centre_ortho", "saliency_slots_plain_centre",
-                              "saliency_slots_centre_16x9_ortho", "saliency_slots_centre_g16x16_ortho"]
+                              "saliency_slots_centre_16x9_ortho", "saliency_slots_centre_g16x16_ortho",
+                              "saliency_slots_centre_g8_ortho"]
     assert all(spec.hyperparams["glimpse_diagnostics"] is True for spec in remedies.values())
     kwargs = {name: spec.hyperparams["policy_kwargs"] for name, spec in remedies.items()}
     # The paper's network is named (the policy's default has remedies); the spec pins every entry's remedies.
@@ -218,6 +219,7 @@ def test_remedies_and_ablations_studies_select_their_switches():
     assert kwargs["saliency_slots_plain_centre"] == {**kwargs["saliency_slots_centre"], "glimpse_kwargs": plain}
     assert kwargs["saliency_slots_centre_16x9_ortho"] == {**kwargs["saliency_slots_centre_16x9"], **ortho}
     assert kwargs["saliency_slots_centre_g16x16_ortho"] == {**kwargs["saliency_slots_centre_g16x16"], **ortho}
+    assert kwargs["saliency_slots_centre_g8_ortho"] == {**kwargs["saliency_slots_centre_g8"], **ortho}
     assert kwargs["saliency_reinforce_centre"]["glimpse_kwargs"]["placement_noise"] == 0.2
     assert kwargs["saliency_reinforce_centre"]["remedies"] == ["saliency", "centre"]
     assert remedies["saliency_target_centre"].hyperparams["placement_target_coef"] == 1.0

@@ -303,6 +303,10 @@ STUDIES: dict[str, list[StudyEntry]] = {
         _remedy("saliency_slots_centre_g16x16_ortho", "AG-DQN 16 x 16 px (the whole frame), tokens kept apart, "
                 "orthogonal init", remedies=["saliency", "slots", "centre"], n_glimpses=16,
                 glimpse_kwargs={"weight_init": "orthogonal"}),
+        # 8 glimpses of 16 px (half the frame) with slots have the lowest imitation loss of any AG-DQN screen but took
+        # off late in RL (0.67, round 12); the orthogonal init made the whole-frame core take off by 8k steps.
+        _remedy("saliency_slots_centre_g8_ortho", "AG-DQN 8 x 16 px, tokens kept apart, orthogonal init",
+                remedies=["saliency", "slots", "centre"], n_glimpses=8, glimpse_kwargs={"weight_init": "orthogonal"}),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),

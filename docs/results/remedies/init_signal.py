@@ -1,5 +1,5 @@
 """
-How much LSTM1's input and the Q-values depend on the frame at initialisation, per network (issue 16, round 15).
+How much LSTM1's input and the Q-values depend on the frame at initialisation, per network (issue 16, rounds 15-16).
 
 Each study entry's network as its runs build it (seed 0, the entry's config), on the 200 frames of random-action
 flights of the training env (seed 0). Prints, per network, the std across frames of each unit of LSTM1's input
@@ -17,7 +17,9 @@ from sb3_agdqn.experiments.studies import build_specs
 
 ENTRIES = (("remedies", "saliency_centre"), ("remedies", "saliency_centre_ortho"), ("remedies", "whole_frame_core"),
            ("remedies", "whole_frame_ortho"), ("remedies", "whole_frame_nature"), ("remedies", "whole_frame_plain"),
-           ("remedies", "whole_frame_nature_plain"), ("comparison", "drqn"))
+           ("remedies", "whole_frame_nature_plain"), ("remedies", "saliency_slots_centre_16x9"),
+           ("remedies", "saliency_slots_centre_16x9_ortho"), ("remedies", "saliency_slots_centre_g16x16"),
+           ("remedies", "saliency_slots_centre_g16x16_ortho"), ("comparison", "drqn"))
 N_FRAMES = 200
 
 
@@ -56,11 +58,11 @@ def lstm_inputs_and_q_values(model, obs: th.Tensor) -> tuple[th.Tensor, th.Tenso
 
 def main() -> None:
     th.set_num_threads(1)
-    print(f"{'network':26s} {'LSTM1 input: std across frames':>31s} {'Q: std across frames':>21s} {'Q: mean |Q|':>12s}")
+    print(f"{'network':36s} {'LSTM1 input: std across frames':>31s} {'Q: std across frames':>21s} {'Q: mean |Q|':>12s}")
     for study, entry in ENTRIES:
         model = build(study, entry)
         features, q_values = lstm_inputs_and_q_values(model, frames(model))
-        print(f"{entry:26s} {float(features.std(0).mean()):31.4f} {float(q_values.std(0).mean()):21.5f} "
+        print(f"{entry:36s} {float(features.std(0).mean()):31.4f} {float(q_values.std(0).mean()):21.5f} "
               f"{float(q_values.abs().mean()):12.4f}")
 
 
