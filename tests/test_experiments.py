@@ -569,13 +569,15 @@ def test_crosscheck_and_recipe_studies():
         "episodes": ["burn_in", "replay_buffer_kwargs", "sequence_length", "start_state"],
         "nstep3": ["n_steps"], "rr4": ["train_freq"], "polyak": ["target_update_interval", "tau"],
         "batch32": ["batch_size"], "lr3e4": ["learning_rate"], "timeout": ["replay_buffer_kwargs"],
-        "prev_action": ["n_steps", "policy_kwargs"],
+        "prev_action": ["n_steps", "policy_kwargs"], "ortho": ["n_steps", "policy_kwargs"],
         "sweep_best": ["batch_size", "burn_in", "exploration_decay_rate", "exploration_final_eps", "gamma",
                        "learning_rate", "n_steps", "sequence_length", "target_update_interval"],
     }
     # The previous-action lever sits on top of the recipe: it differs from `nstep3` in its policy switch only.
     assert recipe["prev_action"] == {
         **recipe["nstep3"], "policy_kwargs": {**recipe["nstep3"]["policy_kwargs"], "previous_action": True}}
+    assert recipe["ortho"] == {
+        **recipe["nstep3"], "policy_kwargs": {**recipe["nstep3"]["policy_kwargs"], "weight_init": "orthogonal"}}
     # The baseline is the 1-step config the study started from; the zoo config has the recipe's 3 steps.
     assert base["n_steps"] == 1 and recipe["nstep3"]["n_steps"] == 3
     assert build_specs("comparison", algos=["drqn"], seeds=[0])[0].hyperparams["n_steps"] == 3

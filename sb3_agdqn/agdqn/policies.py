@@ -30,6 +30,7 @@ from sb3_agdqn.nets.agdqn.encoder import GlimpseNetworkEncoder, check_remedies
 from sb3_agdqn.nets.baselines.darqn import DARQNEncoder
 from sb3_agdqn.nets.baselines.drqn import NATURE_CNN_MIN_SIDE, FrameEncoder
 from sb3_agdqn.nets.core import RecurrentEncoder
+from sb3_agdqn.nets.initialization import apply_weight_init, check_weight_init
 
 # AGDQNPolicy's remedies when none are named: issue 16's winner over 3 seeds at 20k steps (docs/results/remedies),
 # 0.73 [0.70, 0.78] success on unseen layouts against the paper network's 0.58 [0.53, 0.62].
@@ -83,6 +84,8 @@ class DRQNPolicy(RecurrentQPolicy):
 
     :param features_extractor_class: SB3 features extractor (NatureCNN for images)
     :param features_extractor_kwargs: its keyword arguments
+    :param weight_init: ``"default"`` (PyTorch's, as SB3's DQN) or ``"orthogonal"`` (SB3's ``ortho_init`` for the
+        features extractor; not in the DRQN paper): see :mod:`sb3_agdqn.nets.initialization`
     :param kwargs: see :class:`RecurrentQPolicy`
     """
 
@@ -96,8 +99,10 @@ class DRQNPolicy(RecurrentQPolicy):
         lr_schedule: Schedule,
         features_extractor_class: type[BaseFeaturesExtractor] | None = None,
         features_extractor_kwargs: dict[str, Any] | None = None,
+        weight_init: str = "default",
         **kwargs: Any,
     ) -> None:
+        self.weight_init = check_weight_init(weight_init)
         # Not ``features_extractor_class``: SB3's BaseModel.__init__ overwrites that attribute with its own default.
         self.frame_extractor_class = features_extractor_class or self.default_features_extractor
         self.frame_extractor_kwargs = dict(features_extractor_kwargs or {})
@@ -105,12 +110,15 @@ class DRQNPolicy(RecurrentQPolicy):
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
 
     def make_encoder(self) -> RecurrentEncoder:
-        return FrameEncoder(self.frame_extractor_class(self.observation_space, **self.frame_extractor_kwargs))
+        encoder = FrameEncoder(self.frame_extractor_class(self.observation_space, **self.frame_extractor_kwargs))
+        apply_weight_init(self.weight_init, (encoder,))
+        return encoder
 
     def _encoder_kwargs(self) -> dict[str, Any]:
         return dict(
             features_extractor_class=self.frame_extractor_class,
             features_extractor_kwargs=self.frame_extractor_kwargs,
+            weight_init=self.weight_init,
         )
 
 
@@ -147,6 +155,7 @@ class DARQNPolicy(RecurrentQPolicy):
     DARQN (Sorokin et al. 2015) with soft attention over the whole image's CNN feature map.
 
     :param attention_dim: hidden size of the soft attention
+    :param weight_init: ``"default"`` or ``"orthogonal"`` for the CNN and the attention, as :class:`DRQNPolicy`'s
     :param kwargs: see :class:`RecurrentQPolicy`
     """
 
@@ -159,18 +168,22 @@ class DARQNPolicy(RecurrentQPolicy):
         action_space: spaces.Discrete,
         lr_schedule: Schedule,
         attention_dim: int = 256,
+        weight_init: str = "default",
         **kwargs: Any,
     ) -> None:
         self.attention_dim = attention_dim
+        self.weight_init = check_weight_init(weight_init)
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
         if self.lstm_hidden_size < 1:
             raise ValueError("`lstm_hidden_size` must be >= 1 for DARQNPolicy (its attention reads the LSTM state)")
 
     def make_encoder(self) -> RecurrentEncoder:
-        return DARQNEncoder(self.observation_space, self.lstm_hidden_size, self.attention_dim)  # type: ignore[arg-type]
+        encoder = DARQNEncoder(self.observation_space, self.lstm_hidden_size, self.attention_dim)  # type: ignore[arg-type]
+        apply_weight_init(self.weight_init, (encoder,))
+        return encoder
 
     def _encoder_kwargs(self) -> dict[str, Any]:
-        return dict(attention_dim=self.attention_dim)
+        return dict(attention_dim=self.attention_dim, weight_init=self.weight_init)
 
 
 class AGDQNPolicy(RecurrentQPolicy):

@@ -337,6 +337,10 @@ STUDIES: dict[str, list[StudyEntry]] = {
                policy_kwargs={"previous_action": True}),
         # The Optuna sweep's best trial (docs/results/sweep: one unseeded 12k-step run each), on top of the recipe.
         _lever("sweep_best", "DRQN, 3-step returns + the sweep's best trial", n_steps=3, **SWEEP_BEST),
+        # SB3's ortho_init made AG-DQN's whole-frame core take off by 8k steps (docs/results/remedies, round 15): the
+        # same start for DRQN's NatureCNN, so that a comparison can give both agents the init.
+        _lever("ortho", "DRQN, 3-step returns + orthogonal init of the NatureCNN", n_steps=3,
+               policy_kwargs={"weight_init": "orthogonal"}),
     ],
     "crosscheck": [
         StudyEntry("ours", "AGDQN CnnPolicy, double_q=False", "ddqn", overrides=CROSSCHECK_OVERRIDES),

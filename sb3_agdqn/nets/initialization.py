@@ -8,11 +8,15 @@ the input of AG-DQN's LSTM1 varies across the frames of an episode about 20 time
 the whole 64 px frame (issue 16). ``"orthogonal"`` is SB3's ``ortho_init`` for a features extractor
 (:meth:`stable_baselines3.common.policies.BasePolicy.init_weights`: orthogonal weights with gain sqrt(2), zero
 biases), applied to every linear and convolutional layer and to the multi-head attention's input projection.
+
+The same switch exists for every encoder (``weight_init`` of ``DRQNPolicy``, ``DARQNPolicy`` and ``CnnPolicy``,
+``glimpse_kwargs=dict(weight_init=...)`` of ``AGDQNPolicy``), so a comparison can give every agent the same start.
 """
 
 import math
 from collections.abc import Iterable
 
+import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from torch import nn
 
@@ -37,3 +41,18 @@ def orthogonal_init_(modules: Iterable[nn.Module], gain: float = RELU_GAIN) -> N
                 nn.init.orthogonal_(module.in_proj_weight, gain=gain)
                 if module.in_proj_bias is not None:
                     nn.init.zeros_(module.in_proj_bias)
+
+
+def apply_weight_init(weight_init: str, modules: Iterable[nn.Module]) -> None:
+    """
+    Re-initialise ``modules`` as ``weight_init`` says (``"default"`` leaves them as built).
+
+    The orthogonal draws come from a fork of torch's random stream, so every layer built after these keeps the draws
+    it has with the default init: the switch changes ``modules`` alone.
+
+    :param weight_init: one of :data:`WEIGHT_INITS`
+    :param modules: the layers between the pixels and the recurrent core
+    """
+    if check_weight_init(weight_init) == "orthogonal":
+        with th.random.fork_rng(devices=[]):
+            orthogonal_init_(modules)

@@ -19,7 +19,8 @@ ENTRIES = (("remedies", "saliency_centre"), ("remedies", "saliency_centre_ortho"
            ("remedies", "whole_frame_ortho"), ("remedies", "whole_frame_nature"), ("remedies", "whole_frame_plain"),
            ("remedies", "whole_frame_nature_plain"), ("remedies", "saliency_slots_centre_16x9"),
            ("remedies", "saliency_slots_centre_16x9_ortho"), ("remedies", "saliency_slots_centre_g16x16"),
-           ("remedies", "saliency_slots_centre_g16x16_ortho"), ("comparison", "drqn"))
+           ("remedies", "saliency_slots_centre_g16x16_ortho"), ("comparison", "drqn"),
+           ("recipe", "ortho"))
 N_FRAMES = 200
 
 
@@ -62,7 +63,8 @@ def main() -> None:
     for study, entry in ENTRIES:
         model = build(study, entry)
         features, q_values = lstm_inputs_and_q_values(model, frames(model))
-        print(f"{entry:36s} {float(features.std(0).mean()):31.4f} {float(q_values.std(0).mean()):21.5f} "
+        name = entry if study == "remedies" else f"{study}/{entry}"
+        print(f"{name:36s} {float(features.std(0).mean()):31.4f} {float(q_values.std(0).mean()):21.5f} "
               f"{float(q_values.abs().mean()):12.4f}")
 
 

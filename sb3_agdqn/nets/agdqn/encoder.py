@@ -71,7 +71,7 @@ from sb3_agdqn.nets.core import (
     replace_state,
     state_field,
 )
-from sb3_agdqn.nets.initialization import check_weight_init, orthogonal_init_
+from sb3_agdqn.nets.initialization import apply_weight_init, check_weight_init
 
 
 class GlimpseState(NamedTuple):
@@ -354,11 +354,8 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
                 init_locations=self.init_locations,
                 extent=extent,
             )
-        if weight_init == "orthogonal":
-            # On a fork of the random stream: every other layer (here and after: LSTM1, the Q head) keeps the draws
-            # it has with the default init, so the switch changes these layers alone.
-            with th.random.fork_rng(devices=[]):
-                orthogonal_init_((self.extraction, self.attention, self.gating))
+        # The layers between the pixels and LSTM1 (the emitters read the memory, not the pixels).
+        apply_weight_init(weight_init, (self.extraction, self.attention, self.gating))
         self.state_type = GlimpseState if use_second_lstm else GlimpseStateWithoutLSTM2
         # The current-frame emitters' L_t from attend, for advance() of the same step (not recomputed).
         self._emitted: tuple[tuple[int, tuple[int, ...], tuple[int, ...]], th.Tensor] | None = None
