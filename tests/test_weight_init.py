@@ -47,3 +47,10 @@ def test_unknown_weight_init_is_refused(policy: str) -> None:
     with pytest.raises(ValueError, match=r"`weight_init` must be one of \('default', 'orthogonal'\), got 'xavier'"):
         make_model(policy, weight_init="xavier")
 
+
+
+@pytest.mark.parametrize("policy", ("MlpDRQNPolicy", "MlpPolicy"))
+def test_orthogonal_init_without_encoder_layers_is_refused(policy: str) -> None:
+    # The vector policies flatten the observation straight into the core: nothing to re-initialise, so no silent no-op.
+    with pytest.raises(ValueError, match=r"`weight_init='orthogonal'` re-initialises the encoder's layers"):
+        AGDQN(policy, "CartPole-v1", seed=0, policy_kwargs=policy_kwargs_for(policy, weight_init="orthogonal"), **FAST)

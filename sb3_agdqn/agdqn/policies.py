@@ -85,7 +85,8 @@ class DRQNPolicy(RecurrentQPolicy):
     :param features_extractor_class: SB3 features extractor (NatureCNN for images)
     :param features_extractor_kwargs: its keyword arguments
     :param weight_init: ``"default"`` (PyTorch's, as SB3's DQN) or ``"orthogonal"`` (SB3's ``ortho_init`` for the
-        features extractor; not in the DRQN paper): see :mod:`sb3_agdqn.nets.initialization`
+        features extractor; not in the DRQN paper; refused where the extractor has no layers, as the vector
+        policies' flatten): see :mod:`sb3_agdqn.nets.initialization`
     :param kwargs: see :class:`RecurrentQPolicy`
     """
 

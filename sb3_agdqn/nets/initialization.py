@@ -31,16 +31,24 @@ def check_weight_init(value: object) -> str:
     return value
 
 
-def orthogonal_init_(modules: Iterable[nn.Module], gain: float = RELU_GAIN) -> None:
-    """Orthogonal weights (``gain``), zero biases: the linear, convolutional and attention layers in ``modules``."""
+def orthogonal_init_(modules: Iterable[nn.Module], gain: float = RELU_GAIN) -> int:
+    """
+    Orthogonal weights (``gain``), zero biases: the linear, convolutional and attention layers in ``modules``.
+
+    :return: how many layers were re-initialised
+    """
+    count = 0
     for root in modules:
         for module in root.modules():
             if isinstance(module, (nn.Linear, nn.Conv2d)):
                 BasePolicy.init_weights(module, gain=gain)  # SB3's own ortho_init step, in this traversal order
+                count += 1
             elif isinstance(module, nn.MultiheadAttention) and module.in_proj_weight is not None:
                 nn.init.orthogonal_(module.in_proj_weight, gain=gain)
                 if module.in_proj_bias is not None:
                     nn.init.zeros_(module.in_proj_bias)
+                count += 1
+    return count
 
 
 def apply_weight_init(weight_init: str, modules: Iterable[nn.Module]) -> None:
@@ -52,7 +60,12 @@ def apply_weight_init(weight_init: str, modules: Iterable[nn.Module]) -> None:
 
     :param weight_init: one of :data:`WEIGHT_INITS`
     :param modules: the layers between the pixels and the recurrent core
+    :raises ValueError: ``"orthogonal"`` where ``modules`` hold no layer to re-initialise (a flattened vector
+        observation), rather than silently training the default init
     """
     if check_weight_init(weight_init) == "orthogonal":
         with th.random.fork_rng(devices=[]):
-            orthogonal_init_(modules)
+            if orthogonal_init_(modules) == 0:
+                raise ValueError("`weight_init='orthogonal'` re-initialises the encoder's layers, and this encoder has "
+                                 "none (the observation is flattened straight into the core); use 'default' or a "
+                                 "features_extractor_class with layers")
