@@ -307,6 +307,14 @@ STUDIES: dict[str, list[StudyEntry]] = {
         # off late in RL (0.67, round 12); the orthogonal init made the whole-frame core take off by 8k steps.
         _remedy("saliency_slots_centre_g8_ortho", "AG-DQN 8 x 16 px, tokens kept apart, orthogonal init",
                 remedies=["saliency", "slots", "centre"], n_glimpses=8, glimpse_kwargs={"weight_init": "orthogonal"}),
+        # Given the same init, DRQN (0.92) stays ahead of the whole-frame core (0.82; round 16). Without attention,
+        # gates and location stream that core nearly matched DRQN at the default init (0.78 against 0.69): the same
+        # plain fusion with the init, on the whole frame and on the best glimpse entry (16 x 9 px, tokens apart).
+        _whole_frame("whole_frame_plain_ortho", "AG-DQN's whole-frame core, no attention or gating, orthogonal init",
+                     **PLAIN_CORE, weight_init="orthogonal"),
+        _remedy("saliency_slots_plain_centre_16x9_ortho", "AG-DQN 16 x 9 px, tokens kept apart, no attention or "
+                "gates, orthogonal init", glimpses=5, remedies=["saliency", "slots", "centre"],
+                glimpse_kwargs={**PLAIN_CORE, "weight_init": "orthogonal"}),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
@@ -341,6 +349,19 @@ STUDIES: dict[str, list[StudyEntry]] = {
         # same start for DRQN's NatureCNN, so that a comparison can give both agents the init.
         _lever("ortho", "DRQN, 3-step returns + orthogonal init of the NatureCNN", n_steps=3,
                policy_kwargs={"weight_init": "orthogonal"}),
+    ],
+    # Every AGDQN key with its default init and with SB3's orthogonal init of the layers between the pixels and the
+    # recurrent core (round 16 of the remedies: the init lifts DRQN from 0.85 to 0.92), so that each key's
+    # comparison config can take the init it does best with. Both sides are pinned: the entries stay what they ran
+    # as whichever init the zoo files choose. AG-DQN's switch covers its Glimpse Network (the emission keeps its
+    # own init; sb3_agdqn/nets/initialization.py).
+    "init": [
+        _remedy("agdqn", "AG-DQN", remedies=["saliency", "centre"], glimpse_kwargs={"weight_init": "default"}),
+        _remedy("agdqn_ortho", "AG-DQN, orthogonal init", remedies=["saliency", "centre"],
+                glimpse_kwargs={"weight_init": "orthogonal"}),
+        *(StudyEntry(name + suffix, label + tail, name, overrides={"policy_kwargs": {"weight_init": init}})
+          for name, label in (("darqn", "DARQN"), ("drqn", "DRQN"), ("ddqn", "Double DQN"))
+          for suffix, tail, init in (("", "", "default"), ("_ortho", ", orthogonal init", "orthogonal"))),
     ],
     "crosscheck": [
         StudyEntry("ours", "AGDQN CnnPolicy, double_q=False", "ddqn", overrides=CROSSCHECK_OVERRIDES),
