@@ -48,6 +48,17 @@ def test_unknown_weight_init_is_refused(policy: str) -> None:
         make_model(policy, weight_init="xavier")
 
 
+@pytest.mark.parametrize("policy", (*BASELINES, "AGDQNPolicy"))
+def test_default_weight_init_is_the_same_as_none(policy: str) -> None:
+    # docs/results/copy_runs.py relies on it: a run pinned to "default" is the run that named no init.
+    if policy == "AGDQNPolicy":
+        named = {"glimpse_kwargs": {**policy_kwargs_for(policy)["glimpse_kwargs"], "weight_init": "default"}}
+    else:
+        named = {"weight_init": "default"}
+    plain, pinned = make_model(policy).policy.state_dict(), make_model(policy, **named).policy.state_dict()
+    assert plain.keys() == pinned.keys()
+    assert all(th.equal(plain[key], pinned[key]) for key in plain)
+
 
 @pytest.mark.parametrize("policy", ("MlpDRQNPolicy", "MlpPolicy"))
 def test_orthogonal_init_without_encoder_layers_is_refused(policy: str) -> None:

@@ -1,7 +1,8 @@
 """
 Copy finished runs into another study's folder, after checking that each run's spec is the one
 ``compare --study STUDY`` builds now for the entry. ``glimpse_diagnostics`` may differ: a test shows that it leaves
-training bit-identical (tests/test_remedies.py). The copied ``spec.json`` is rewritten to the study's name and label.
+training bit-identical (tests/test_remedies.py), and so may a ``weight_init`` of ``"default"`` beside none, which builds
+the same network (tests/test_weight_init.py). The copied ``spec.json`` is rewritten to the study's name and label.
 
     python docs/results/copy_runs.py --study comparison --entry agdqn \
         --source docs/results/remedies/runs/saliency_centre --out docs/results/comparison_default --seeds 0 1 2
@@ -17,6 +18,15 @@ from sb3_agdqn.experiments.studies import build_specs
 
 COPIED = ("curve.csv", "evaluations.npz", "final.json", "glimpses.csv", "init_q_net.json", "model.zip")
 IGNORED = ("study", "name", "label")  # what a copy is allowed to change
+
+
+def drop_default_init(policy_kwargs: dict) -> None:
+    """Remove ``weight_init="default"`` (of the policy, or of AG-DQN's ``glimpse_kwargs``): it is the same as none."""
+    for kwargs in (policy_kwargs, policy_kwargs.get("glimpse_kwargs", {})):
+        if kwargs.get("weight_init") == "default":
+            del kwargs["weight_init"]
+    if policy_kwargs.get("glimpse_kwargs") == {}:
+        del policy_kwargs["glimpse_kwargs"]
 
 
 def main() -> None:
@@ -39,6 +49,7 @@ def main() -> None:
         old, new = json.loads((source / "spec.json").read_text()), spec.to_json()
         for side in (old, new):
             side["hyperparams"].pop("glimpse_diagnostics", None)
+            drop_default_init(side["hyperparams"].get("policy_kwargs", {}))
         different = sorted(k for k in set(old) | set(new) if k not in IGNORED and old.get(k) != new.get(k))
         if different:
             raise SystemExit(f"{source}: the spec differs from {args.study}/{args.entry}'s in {different}")
