@@ -156,7 +156,8 @@ def test_remedies_and_ablations_studies_select_their_switches():
                               "whole_frame_nature", "whole_frame_plain", "whole_frame_nature_plain",
                               "whole_frame_ortho", "saliency_centre_ortho", "saliency_slots_plain_centre",
                               "saliency_slots_centre_16x9_ortho", "saliency_slots_centre_g16x16_ortho",
-                              "saliency_slots_centre_g8_ortho"]
+                              "saliency_slots_centre_g8_ortho", "whole_frame_plain_ortho",
+                              "saliency_slots_plain_centre_16x9_ortho"]
     assert all(spec.hyperparams["glimpse_diagnostics"] is True for spec in remedies.values())
     kwargs = {name: spec.hyperparams["policy_kwargs"] for name, spec in remedies.items()}
     # The paper's network is named (the policy's default has remedies); the spec pins every entry's remedies.
@@ -220,6 +221,10 @@ def test_remedies_and_ablations_studies_select_their_switches():
     assert kwargs["saliency_slots_centre_16x9_ortho"] == {**kwargs["saliency_slots_centre_16x9"], **ortho}
     assert kwargs["saliency_slots_centre_g16x16_ortho"] == {**kwargs["saliency_slots_centre_g16x16"], **ortho}
     assert kwargs["saliency_slots_centre_g8_ortho"] == {**kwargs["saliency_slots_centre_g8"], **ortho}
+    assert kwargs["whole_frame_plain_ortho"]["glimpse_kwargs"] == {
+        **kwargs["whole_frame_plain"]["glimpse_kwargs"], "weight_init": "orthogonal"}
+    assert kwargs["saliency_slots_plain_centre_16x9_ortho"] == {
+        **kwargs["saliency_slots_centre_16x9"], "glimpse_kwargs": {**plain, "weight_init": "orthogonal"}}
     assert kwargs["saliency_reinforce_centre"]["glimpse_kwargs"]["placement_noise"] == 0.2
     assert kwargs["saliency_reinforce_centre"]["remedies"] == ["saliency", "centre"]
     assert remedies["saliency_target_centre"].hyperparams["placement_target_coef"] == 1.0
@@ -310,7 +315,7 @@ def test_report_refuses_runs_on_different_envs(tmp_path):
 
 
 def test_bad_arguments_give_clear_errors(capsys, tmp_path):
-    studies = "comparison, glimpses, remedies, ablations, recipe, crosscheck, extensions"
+    studies = "comparison, glimpses, remedies, ablations, recipe, init, crosscheck, extensions"
     with pytest.raises(StudyError, match=f"unknown study 'nope'; choose one of {studies}"):
         build_specs("nope")
     with pytest.raises(StudyError, match=r"unknown algorithm\(s\) \['ppo'\] .*choose from agdqn, darqn"):
@@ -561,7 +566,11 @@ def test_crosscheck_and_recipe_studies():
     assert ours.frame_stack == sb3.frame_stack == 0 and ours.env_kwargs == sb3.env_kwargs
     assert ours.hyperparams["double_q"] is False and ours.hyperparams["exploration_decay"] == "linear"
     shared = set(sb3.hyperparams)
-    assert {k: ours.hyperparams[k] for k in shared} == sb3.hyperparams
+    ours_policy_kwargs = dict(ours.hyperparams["policy_kwargs"])
+    assert ours_policy_kwargs.pop("weight_init") == "default"  # SB3's QNetwork has no other; SB3 takes no such key
+    assert {k: ours.hyperparams[k] for k in shared} == {**sb3.hyperparams, "policy_kwargs": {
+        **sb3.hyperparams["policy_kwargs"], "weight_init": "default"}}
+    assert ours_policy_kwargs == sb3.hyperparams["policy_kwargs"]
     recipe = {s.name: s.hyperparams for s in build_specs("recipe", seeds=[0])}
     base = recipe.pop("drqn")
     changed = {name: sorted(k for k in set(h) | set(base) if h.get(k) != base.get(k)) for name, h in recipe.items()}
@@ -582,6 +591,23 @@ def test_crosscheck_and_recipe_studies():
     assert base["n_steps"] == 1 and recipe["nstep3"]["n_steps"] == 3
     assert build_specs("comparison", algos=["drqn"], seeds=[0])[0].hyperparams["n_steps"] == 3
     assert recipe["timeout"]["replay_buffer_kwargs"] == {"handle_timeout_termination": False}
+    # Every lever but `ortho` keeps the init the study ran with, whatever drqn.yml says.
+    assert {name for name, h in recipe.items() if h["policy_kwargs"]["weight_init"] != "default"} == {"ortho"}
+    assert base["policy_kwargs"]["weight_init"] == "default"
+
+
+def test_init_study_pairs_differ_in_the_init_alone():
+    specs = {s.name: s for s in build_specs("init", seeds=[0])}
+    assert sorted(specs) == ["agdqn", "agdqn_ortho", "darqn", "darqn_ortho", "ddqn", "ddqn_ortho", "drqn",
+                             "drqn_ortho"]
+    for name in ("agdqn", "darqn", "drqn", "ddqn"):
+        default, ortho = specs[name].to_json(), specs[name + "_ortho"].to_json()
+        kwargs = (lambda spec: spec["hyperparams"]["policy_kwargs"].get("glimpse_kwargs", spec["hyperparams"][
+            "policy_kwargs"])) if name == "agdqn" else (lambda spec: spec["hyperparams"]["policy_kwargs"])
+        assert (kwargs(default)["weight_init"], kwargs(ortho)["weight_init"]) == ("default", "orthogonal")
+        kwargs(ortho)["weight_init"] = "default"
+        assert {k: v for k, v in ortho.items() if k not in ("name", "label")} == {
+            k: v for k, v in default.items() if k not in ("name", "label")}
 def test_mcnemar_exact_p_hand_values():
     assert mcnemar_exact_p(0, 0) == 1.0
     assert mcnemar_exact_p(18, 2) == pytest.approx(2 * (1 + 20 + 190) / 2**20)

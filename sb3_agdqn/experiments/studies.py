@@ -93,7 +93,9 @@ PER_KWARGS = dict(alpha=0.6, beta=0.4, beta_increment=1e-4, min_priority=1e-3)  
 WHOLE_EPISODES: dict[str, Any] = dict(sequence_length=20, burn_in=0, start_state="zero",
                                       replay_buffer_kwargs={"episode_aligned": True})
 # SB3's DQN has only the linear epsilon schedule and plain (non-double) targets: our side takes the same.
-CROSSCHECK_OVERRIDES: dict[str, Any] = dict(double_q=False, exploration_decay="linear", exploration_fraction=0.3)
+# SB3's QNetwork keeps PyTorch's default init, so ours does too whatever ddqn.yml chooses.
+CROSSCHECK_OVERRIDES: dict[str, Any] = dict(double_q=False, exploration_decay="linear", exploration_fraction=0.3,
+                                            policy_kwargs={"weight_init": "default"})
 C51_KWARGS = dict(n_atoms=51, v_min=-40.0, v_max=40.0)  # UAV returns lie in about [-39, 32]
 # Issue 16: the Emission Network's learning rate multiplier of the `emission_lr` remedy (a first guess: the
 # locations barely moved in 5,000 updates at 1x).
@@ -136,7 +138,9 @@ SWEEP_BEST: dict[str, Any] = dict(
 
 
 def _lever(name: str, label: str, **overrides: Any) -> "StudyEntry":
-    return StudyEntry(name, label, "drqn", overrides={"n_steps": 1, **overrides})
+    # DRQN's init pinned to the one the study ran with (the zoo config took the orthogonal one after it).
+    policy_kwargs = {"weight_init": "default", **overrides.pop("policy_kwargs", {})}
+    return StudyEntry(name, label, "drqn", overrides={"n_steps": 1, **overrides, "policy_kwargs": policy_kwargs})
 
 
 @dataclass(frozen=True)
