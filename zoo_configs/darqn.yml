@@ -38,7 +38,10 @@ UAVObstacleAvoidance-v0:
 UAVObstacleAvoidanceSmall-v0: &uav_small
   policy: DARQNPolicy
   # NatureCNN on 64x64 leaves a 4x4 feature map (16 attention locations). LSTM 128: CPU budget, as agdqn.yml.
-  policy_kwargs: "dict(lstm_hidden_size=128, optimizer_kwargs=dict(amsgrad=True))"
+  # weight_init: SB3's orthogonal init of the CNN and the attention (docs/results/init, 3 seeds at 20k: 0.625 / 0.775 /
+  # 0.725 against 0.675 / 0.70 / 0.65 with PyTorch's default init, P(better) = 0.67; a tie over 100 episodes, 67%
+  # against 68%): taken so that the three NatureCNN keys share one init.
+  policy_kwargs: "dict(lstm_hidden_size=128, weight_init='orthogonal', optimizer_kwargs=dict(amsgrad=True))"
   n_timesteps: 20000             # CPU budget: AG-DQN ~15 min on a 2-core CPU (probes: success still rising at 16-20k)
   env_kwargs:                    # The CPU-sized task, the same for all four keys (docs/results/ceiling): 4 obstacles
     n_obstacles: 4               # (always-forward 41%) and a 120-degree camera, where imitation of the layout solver

@@ -35,7 +35,9 @@ UAVObstacleAvoidance-v0:
 # CPU-sized: 64x64 images (the Small id), trains on a 2-core CPU in about 30 minutes.
 UAVObstacleAvoidanceSmall-v0: &uav_small
   policy: CnnPolicy
-  policy_kwargs: "dict(optimizer_kwargs=dict(amsgrad=True))"
+  # weight_init: SB3's orthogonal init of the NatureCNN (docs/results/init, 3 seeds at 20k: 0.875 / 0.20 / 0.80 against
+  # 0.00 / 0.60 / 0.55 with PyTorch's default init; P(better) = 0.78).
+  policy_kwargs: "dict(weight_init='orthogonal', optimizer_kwargs=dict(amsgrad=True))"
   n_timesteps: 20000             # CPU budget: AG-DQN ~15 min on a 2-core CPU (probes: success still rising at 16-20k)
   env_kwargs:                    # The CPU-sized task, the same for all four keys (docs/results/ceiling): 4 obstacles
     n_obstacles: 4               # (always-forward 41%) and a 120-degree camera, where imitation of the layout solver

@@ -37,8 +37,9 @@ UAVObstacleAvoidance-v0:
 # CPU-sized: 64x64 images (the Small id), trains on a 2-core CPU in about 30 minutes.
 UAVObstacleAvoidanceSmall-v0: &uav_small
   policy: DRQNPolicy
-  # LSTM 128: CPU budget, as agdqn.yml.
-  policy_kwargs: "dict(lstm_hidden_size=128, optimizer_kwargs=dict(amsgrad=True))"
+  # LSTM 128: CPU budget, as agdqn.yml. weight_init: SB3's orthogonal init of the NatureCNN (docs/results/init, 3 seeds
+  # at 20k: 0.95 / 0.95 / 0.85 against 0.85 / 0.80 / 0.90 with PyTorch's default init; P(better) = 0.83).
+  policy_kwargs: "dict(lstm_hidden_size=128, weight_init='orthogonal', optimizer_kwargs=dict(amsgrad=True))"
   n_timesteps: 20000             # CPU budget: AG-DQN ~15 min on a 2-core CPU (probes: success still rising at 16-20k)
   env_kwargs:                    # The CPU-sized task, the same for all four keys (docs/results/ceiling): 4 obstacles
     n_obstacles: 4               # (always-forward 41%) and a 120-degree camera, where imitation of the layout solver
