@@ -596,18 +596,31 @@ def test_crosscheck_and_recipe_studies():
     assert base["policy_kwargs"]["weight_init"] == "default"
 
 
+def _init_kwargs(spec: dict, name: str) -> dict:
+    """The kwargs holding an entry's `weight_init`: AG-DQN's `glimpse_kwargs`, a baseline's `policy_kwargs`."""
+    policy_kwargs = spec["hyperparams"]["policy_kwargs"]
+    return policy_kwargs["glimpse_kwargs"] if name == "agdqn" else policy_kwargs
+
+
 def test_init_study_pairs_differ_in_the_init_alone():
     specs = {s.name: s for s in build_specs("init", seeds=[0])}
     assert sorted(specs) == ["agdqn", "agdqn_ortho", "darqn", "darqn_ortho", "ddqn", "ddqn_ortho", "drqn",
                              "drqn_ortho"]
     for name in ("agdqn", "darqn", "drqn", "ddqn"):
         default, ortho = specs[name].to_json(), specs[name + "_ortho"].to_json()
-        kwargs = (lambda spec: spec["hyperparams"]["policy_kwargs"].get("glimpse_kwargs", spec["hyperparams"][
-            "policy_kwargs"])) if name == "agdqn" else (lambda spec: spec["hyperparams"]["policy_kwargs"])
-        assert (kwargs(default)["weight_init"], kwargs(ortho)["weight_init"]) == ("default", "orthogonal")
-        kwargs(ortho)["weight_init"] = "default"
+        assert (_init_kwargs(default, name)["weight_init"], _init_kwargs(ortho, name)["weight_init"]) == (
+            "default", "orthogonal")
+        _init_kwargs(ortho, name)["weight_init"] = "default"
         assert {k: v for k, v in ortho.items() if k not in ("name", "label")} == {
             k: v for k, v in default.items() if k not in ("name", "label")}
+    # The comparison takes each key's winner (docs/results/init): the baselines the orthogonal init, AG-DQN none.
+    comparison = {s.name: s.hyperparams["policy_kwargs"]
+                  for s in build_specs("comparison", algos=["agdqn", "darqn", "drqn", "ddqn"], seeds=[0])}
+    assert {name: comparison[name].get("weight_init") for name in ("darqn", "drqn", "ddqn")} == {
+        "darqn": "orthogonal", "drqn": "orthogonal", "ddqn": "orthogonal"}
+    assert "weight_init" not in comparison["agdqn"].get("glimpse_kwargs", {})
+
+
 def test_mcnemar_exact_p_hand_values():
     assert mcnemar_exact_p(0, 0) == 1.0
     assert mcnemar_exact_p(18, 2) == pytest.approx(2 * (1 + 20 + 190) / 2**20)
