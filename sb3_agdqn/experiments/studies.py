@@ -26,6 +26,8 @@ only the RecurrentPPO peer, which has no YAML, uses :data:`FALLBACK_CONFIGS` (``
   times the replay ratio, Polyak target averaging, a larger batch, a 3x learning rate, and the 20-step time-out
   treated as terminal (no bootstrap: a recurrent agent can count its steps); and, on top of 3-step returns, the
   previous action as an input of the core (R2D2's; ``policy_kwargs: {previous_action: true}``).
+- ``init``: every AGDQN key with PyTorch's default init and with SB3's orthogonal init of its encoder, both pinned,
+  so that each key's zoo config can take the one it trains best with (docs/results/init).
 - ``crosscheck``: the training loop against SB3's. The feed-forward ``CnnPolicy`` path of :class:`sb3_agdqn.AGDQN`
   with ``double_q=False`` and SB3's ``DQN("CnnPolicy")``, with identical hyperparameters (Double DQN's, with SB3's
   linear exploration schedule) on the same env, one frame per observation: the two must learn alike.
