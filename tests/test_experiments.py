@@ -568,7 +568,7 @@ def test_crosscheck_and_recipe_studies():
     shared = set(sb3.hyperparams)
     ours_policy_kwargs = dict(ours.hyperparams["policy_kwargs"])
     assert ours_policy_kwargs.pop("weight_init") == "default"  # SB3's QNetwork has no other; SB3 takes no such key
-    assert {k: ours.hyperparams[k] for k in shared} == {**sb3.hyperparams, "policy_kwargs": ours_policy_kwargs}
+    assert {**{k: ours.hyperparams[k] for k in shared}, "policy_kwargs": ours_policy_kwargs} == sb3.hyperparams
     recipe = {s.name: s.hyperparams for s in build_specs("recipe", seeds=[0])}
     base = recipe.pop("drqn")
     changed = {name: sorted(k for k in set(h) | set(base) if h.get(k) != base.get(k)) for name, h in recipe.items()}
