@@ -157,7 +157,7 @@ def test_remedies_and_ablations_studies_select_their_switches():
                               "whole_frame_ortho", "saliency_centre_ortho", "saliency_slots_plain_centre",
                               "saliency_slots_centre_16x9_ortho", "saliency_slots_centre_g16x16_ortho",
                               "saliency_slots_centre_g8_ortho", "whole_frame_plain_ortho",
-                              "saliency_slots_plain_centre_16x9_ortho"]
+                              "saliency_slots_plain_centre_16x9_ortho", "tiles_fixed_plain_ortho"]
     assert all(spec.hyperparams["glimpse_diagnostics"] is True for spec in remedies.values())
     kwargs = {name: spec.hyperparams["policy_kwargs"] for name, spec in remedies.items()}
     # The paper's network is named (the policy's default has remedies); the spec pins every entry's remedies.
@@ -225,6 +225,9 @@ def test_remedies_and_ablations_studies_select_their_switches():
         **kwargs["whole_frame_plain"]["glimpse_kwargs"], "weight_init": "orthogonal"}
     assert kwargs["saliency_slots_plain_centre_16x9_ortho"] == {
         **kwargs["saliency_slots_centre_16x9"], "glimpse_kwargs": {**plain, "weight_init": "orthogonal"}}
+    tiles = kwargs["tiles_fixed_plain_ortho"]
+    assert (tiles["n_glimpses"], tiles["glimpse_size"], tiles["remedies"]) == (16, 16, ["slots"])
+    assert tiles["glimpse_kwargs"] == {**plain, "use_emission": False, "weight_init": "orthogonal"}
     assert kwargs["saliency_reinforce_centre"]["glimpse_kwargs"]["placement_noise"] == 0.2
     assert kwargs["saliency_reinforce_centre"]["remedies"] == ["saliency", "centre"]
     assert remedies["saliency_target_centre"].hyperparams["placement_target_coef"] == 1.0
@@ -245,16 +248,22 @@ def test_remedies_and_ablations_studies_select_their_switches():
     switches = {name: spec.hyperparams["policy_kwargs"].get("glimpse_kwargs", {}) for name, spec in ablations.items()}
     assert switches == {"agdqn": {}, "no_attention": {"use_attention": False}, "no_gating": {"use_gating": False},
                         "no_emission": {"use_emission": False}, "no_lstm2": {"use_second_lstm": False},
+                        "no_emission_ortho": {"use_emission": False, "weight_init": "orthogonal"},
                         "no_location_stream": {"use_location_stream": False}}
     remedies_of = {name: spec.hyperparams["policy_kwargs"]["remedies"] for name, spec in ablations.items()}
     without_saliency = [name for name in DEFAULT_REMEDIES if name != "saliency"]  # its emission is the one off
-    assert remedies_of == {**{name: list(DEFAULT_REMEDIES) for name in ablations}, "no_emission": without_saliency}
+    assert remedies_of == {**{name: list(DEFAULT_REMEDIES) for name in ablations}, "no_emission": without_saliency,
+                           "no_emission_ortho": without_saliency}
     # Every entry builds on the study's image (64 px).
     space = spaces.Box(0, 255, (3, 64, 64), np.uint8)
     for spec in [*remedies.values(), *ablations.values()]:
         AGDQNPolicy(space, spaces.Discrete(3), lambda _: 1e-4, **spec.hyperparams["policy_kwargs"])
     encoder = AGDQNPolicy(space, spaces.Discrete(3), lambda _: 1e-4, **whole).q_net.encoder
     assert encoder.init_locations.tolist() == [[0.0, 0.0]]  # the centre: the glimpse is the frame
+    # The fixed tiles cover every pixel of the 64 px frame exactly once: a 4 x 4 grid of 16 px boxes.
+    tiles_encoder = AGDQNPolicy(space, spaces.Discrete(3), lambda _: 1e-4, **tiles).q_net.encoder
+    pixels = ((tiles_encoder.init_locations + 1) * 32).tolist()
+    assert sorted(pixels) == sorted([[x, y] for x in (8.0, 24.0, 40.0, 56.0) for y in (8.0, 24.0, 40.0, 56.0)])
 
 
 def test_a_remedies_run_records_where_its_glimpses_looked(tmp_path):

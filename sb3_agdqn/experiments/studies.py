@@ -321,6 +321,12 @@ STUDIES: dict[str, list[StudyEntry]] = {
         _remedy("saliency_slots_plain_centre_16x9_ortho", "AG-DQN 16 x 9 px, tokens kept apart, no attention or "
                 "gates, orthogonal init", glimpses=5, remedies=["saliency", "slots", "centre"],
                 glimpse_kwargs={**PLAIN_CORE, "weight_init": "orthogonal"}),
+        # With the plain fusion and the init the whole-frame core gets 0.87, every glimpse network 0.73-0.78, even
+        # 16 x 16 px glimpses that tile the frame (rounds 16-17). Is it the tiling (each patch encoded alone) or the
+        # moving placement? The same 16 tiles held still on the paper's 4 x 4 grid, which tiles 64 px exactly.
+        _remedy("tiles_fixed_plain_ortho", "AG-DQN 16 fixed 16 px tiles (the whole frame), tokens kept apart, no "
+                "attention or gates, orthogonal init", remedies=["slots"], n_glimpses=16,
+                glimpse_kwargs={**PLAIN_CORE, "use_emission": False, "weight_init": "orthogonal"}),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),
@@ -329,6 +335,11 @@ STUDIES: dict[str, list[StudyEntry]] = {
         # The default's saliency is its emission: without it the glimpses stay on the centred layout (its remedies
         # resolve to ["centre"]).
         _ablation("no_emission", "AG-DQN without emission (fixed glimpses)", "use_emission"),
+        # At PyTorch's default init fixed glimpses never left always-forward, and a whole-frame core at that init
+        # learned only once its layers started from SB3's orthogonal init (remedies, round 15): the same ablation
+        # with that init, against the default network with it (remedies' `saliency_centre_ortho`).
+        StudyEntry("no_emission_ortho", "AG-DQN without emission, orthogonal init", "agdqn", overrides={
+            "policy_kwargs": {"glimpse_kwargs": {"use_emission": False, "weight_init": "orthogonal"}}}),
         _ablation("no_lstm2", "AG-DQN without the second LSTM", "use_second_lstm"),
         # Not in the paper: `detach` cut the locations' gradient into the gating and changed nothing (remedies,
         # round 7); this cuts their value too, so they act only through the pixels they cut.
