@@ -538,6 +538,14 @@ def test_report_writes_plots_table_and_summary(tiny_study, capsys):
     assert low <= ddqn["final"]["discounted_return"]["mean"] <= high
     assert summary["anchors"]["optimal"]["success_rate"] == 1.0
     assert sorted(row["rank"] for row in summary["ranking"]) in ([1.0, 2.0], [1.5, 1.5])
+    # The late measure: each seed's mean over its last three evaluations, ranked beside the final one.
+    from sb3_agdqn.experiments.report import late_mean, load_runs
+
+    runs = load_runs(root / "runs")["ddqn"]
+    late = ddqn["late"]["success_rate"]
+    assert late["per_seed"] == pytest.approx([late_mean(run.rows, "success_rate") for run in runs], nan_ok=True)
+    assert {row["name"] for row in summary["ranking_late"]} <= {"ddqn", "drqn"}
+    assert "## Late success (the mean of each run's last 3 evaluations)" in text
     # Anchors from a file instead of the env.
     anchors = tmp = root / "anchors_in.json"
     tmp.write_text(json.dumps({"random": {"discounted_return": -5.0, "return": -5.0, "success_rate": 0.0,
@@ -633,6 +641,31 @@ def test_mcnemar_exact_p_hand_values():
     assert mcnemar_exact_p(18, 2) == pytest.approx(2 * (1 + 20 + 190) / 2**20)
     assert mcnemar_exact_p(2, 18) == mcnemar_exact_p(18, 2)
     assert mcnemar_exact_p(3, 3) == 1.0
+
+
+def test_the_late_measure_judges_an_oscillating_run_by_where_it_settled():
+    from sb3_agdqn.experiments.report import Run, late_mean, ranking, summarize
+
+    def run(name, seed, values):
+        rows = [{"eval_step": 1000.0 * i, "timesteps": 1000.0 * i, "train_wall_s": float(i), "success_rate": v}
+                for i, v in enumerate(values)]
+        spec = {"name": name, "seed": seed, "label": name, "algo_class": "AGDQN", "policy": "p", "hyperparams": {},
+                "n_timesteps": 1000 * (len(values) - 1)}
+        return Run(spec=spec, rows=rows, final={"train_wall_s": 1.0}, path=Path("."))
+
+    assert late_mean([{"success_rate": v} for v in (0.0, 0.2, 0.4, 0.9)], "success_rate") == pytest.approx(0.5)
+    assert math.isnan(late_mean([{"success_rate": 0.5}], "success_rate"))  # fewer evaluations than asked
+    with pytest.raises(ReportError, match="n_evaluations"):
+        late_mean([], "success_rate", n_evaluations=0)
+    # Its last evaluation caught the oscillating run at a peak; over the last three the steady run is ahead.
+    groups = {"oscillating": [run("oscillating", s, [0.0, 0.2, 0.9, 0.2, 0.95]) for s in range(3)],
+              "steady": [run("steady", s, [0.0, 0.5, 0.8, 0.8, 0.8]) for s in range(3)]}
+    summary = summarize(groups)
+    assert [row["name"] for row in ranking(summary)] == ["oscillating", "steady"]
+    assert [row["name"] for row in ranking(summary, measure="late")] == ["steady", "oscillating"]
+    assert summary["oscillating"]["late"]["success_rate"]["mean"] == pytest.approx((0.9 + 0.2 + 0.95) / 3)
+    with pytest.raises(ReportError, match="measure"):
+        ranking(summary, measure="best")
 
 
 def test_curve_agreement_says_where_two_curves_part():

@@ -31,6 +31,7 @@ METRICS = {  # curve column -> (title, axis label)
     "flight_distance": ("Average flight distance per episode", "flight distance (m)"),
 }
 TABLE_METRICS = ("discounted_return", "return", "success_rate", "flight_distance", "collision_rate")
+LATE_METRICS = ("success_rate", "discounted_return")
 ANCHOR_STYLES = {"random": ":", "forward": "--", "optimal": "-."}
 
 
@@ -85,6 +86,20 @@ def curve_matrix(runs: list[Run], metric: str) -> tuple[np.ndarray, np.ndarray]:
     return steps, values
 
 
+# The late curve: the mean of each run's last evaluations. A run whose greedy policy oscillates between evaluations
+# (Double DQN's did, docs/results/init) is judged by its last one by luck; this measure asks where it settled.
+LATE_EVALUATIONS = 3
+
+
+def late_mean(rows: list[dict[str, float]], metric: str, n_evaluations: int = LATE_EVALUATIONS) -> float:
+    """The mean ``metric`` over a run's last ``n_evaluations`` evaluations (NaN for a run with fewer)."""
+    if n_evaluations < 1:
+        raise ReportError(f"`n_evaluations` must be >= 1, got {n_evaluations}")
+    if len(rows) < n_evaluations:
+        return math.nan
+    return float(np.mean([row.get(metric, math.nan) for row in rows[-n_evaluations:]]))
+
+
 def first_reaching(rows: list[dict[str, float]], threshold: float) -> tuple[float, float] | None:
     """``(timesteps, train_wall_s)`` of the first evaluation with success rate >= ``threshold``, or ``None``."""
     for row in rows:
@@ -130,6 +145,9 @@ def summarize(groups: dict[str, list[Run]], thresholds: tuple[float, ...] = DEFA
             train_wall_s=_stat(
                 [float(run.final["train_wall_s"]) for run in finished if run.final is not None], seed=100 * index + 50
             ),
+            late={m: _stat([late_mean(run.rows, m) for run in finished], seed=100 * index + 60 + k)
+                  for k, m in enumerate(LATE_METRICS)},
+            late_evaluations=LATE_EVALUATIONS,
             reach={},
         )
         for threshold in thresholds:
@@ -145,14 +163,19 @@ def summarize(groups: dict[str, list[Run]], thresholds: tuple[float, ...] = DEFA
     return out
 
 
-def ranking(summary: dict[str, Any], metric: str = "success_rate") -> list[dict[str, Any]]:
+def ranking(summary: dict[str, Any], metric: str = "success_rate", measure: str = "final") -> list[dict[str, Any]]:
     """
     The algorithms ranked by their mean final ``metric``, best first, with a bootstrap rank interval, the
     chance of ranking first (:func:`bootstrap_ranks`) and P(this > the next one down) over seeds
     (:func:`probability_of_improvement`). Algorithms without a finished run are left out.
+
+    :param measure: ``"final"`` (each run's last evaluation) or ``"late"`` (the mean of its last
+        :data:`LATE_EVALUATIONS`; runs with fewer are left out)
     """
+    if measure not in ("final", "late"):
+        raise ReportError(f"`measure` must be 'final' or 'late', got {measure!r}")
     scores: dict[str, np.ndarray | list[float]] = {
-        name: [float(v) for v in entry["final"][metric]["per_seed"] if not math.isnan(v)]
+        name: [float(v) for v in entry[measure][metric]["per_seed"] if not math.isnan(v)]
         for name, entry in summary.items()}
     scores = {name: values for name, values in scores.items() if values}
     if not scores:
@@ -298,7 +321,8 @@ def _thresholds_below_anchors(thresholds: tuple[float, ...], anchors: dict[str, 
 
 def markdown(summary: dict[str, Any], anchors: dict[str, Any], gamma: float, meta: dict[str, Any],
              figures: list[str], thresholds: tuple[float, ...],
-             summary_ranking: list[dict[str, Any]] | None = None) -> str:
+             summary_ranking: list[dict[str, Any]] | None = None,
+             late_ranking: list[dict[str, Any]] | None = None) -> str:
     """``results.md``: setup, final-value table, speed table, anchors, figures."""
     lines = [f"# Study `{meta['study']}`", ""]
     lines += [f"Env `{meta['env_id']}` with {meta['env_kwargs']}; evaluation every {meta['eval_freq']} steps on "
@@ -331,6 +355,20 @@ def markdown(summary: dict[str, Any], anchors: dict[str, Any], gamma: float, met
             low, high = ranked["interval"]
             above = "-" if ranked["p_above_next"] is None else f"{ranked['p_above_next']:.2f}"
             lines.append(f"| {ranked['label']} | {ranked['mean']:.2f} | {ranked['rank']:g} | [{low:g}, {high:g}] | "
+                         f"{ranked['p_best']:.2f} | {above} |")
+    if late_ranking:
+        n_late = next(iter(summary.values()))["late_evaluations"]
+        lines += ["", f"## Late success (the mean of each run's last {n_late} evaluations)", "",
+                  "The same ranking on a steadier measure: a run's last evaluation alone can catch a policy that "
+                  "oscillates between evaluations at a high or a low point. Runs with fewer evaluations are left "
+                  "out.", "",
+                  "| Algorithm | late success, mean [95% CI] | per seed | rank | P(rank 1) | P(> next row) |",
+                  "|---|---|---|---|---|---|"]
+        for ranked in late_ranking:
+            stat = summary[ranked["name"]]["late"]["success_rate"]
+            seeds = ", ".join(_fmt(v, 3) for v in stat["per_seed"])
+            above = "-" if ranked["p_above_next"] is None else f"{ranked['p_above_next']:.2f}"
+            lines.append(f"| {ranked['label']} | {_cell(stat)} | {seeds} | {ranked['rank']:g} | "
                          f"{ranked['p_best']:.2f} | {above} |")
     lines += ["", "## Speed", ""]
     head = "| Algorithm | steps | train wall-clock per run (s) |"
@@ -428,13 +466,13 @@ def make_report(
     figures = plot_curves(groups, anchors, out_dir)
     first = next(iter(groups.values()))[0].spec
     meta = {k: first[k] for k in ("study", "env_id", "env_kwargs", "eval_freq", "eval_episodes", "eval_seed")}
-    ranked = ranking(summary)
-    text = markdown(summary, anchors, gamma, meta, figures, thresholds, ranked)
+    ranked, ranked_late = ranking(summary), ranking(summary, measure="late")
+    text = markdown(summary, anchors, gamma, meta, figures, thresholds, ranked, ranked_late)
     agreement = curve_agreement(groups) if meta["study"] == "crosscheck" and len(groups) == 2 else None
     if agreement is not None:
         text += "\n" + agreement_markdown(agreement, list(groups))
     atomic_write_text(out_dir / "results.md", text)
     data = dict(meta=meta, anchors=anchors, anchors_gamma=gamma, algorithms=summary, figures=figures,
-                ranking=ranked, agreement=agreement)
+                ranking=ranked, ranking_late=ranked_late, agreement=agreement)
     write_json(out_dir / "summary.json", data)
     return data
