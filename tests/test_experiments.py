@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch as th
 
 pytest.importorskip("uav_env")
 
@@ -157,7 +158,8 @@ def test_remedies_and_ablations_studies_select_their_switches():
                               "whole_frame_ortho", "saliency_centre_ortho", "saliency_slots_plain_centre",
                               "saliency_slots_centre_16x9_ortho", "saliency_slots_centre_g16x16_ortho",
                               "saliency_slots_centre_g8_ortho", "whole_frame_plain_ortho",
-                              "saliency_slots_plain_centre_16x9_ortho", "tiles_fixed_plain_ortho"]
+                              "saliency_slots_plain_centre_16x9_ortho", "tiles_fixed_plain_ortho",
+                              "saliency_calibrated_slots_plain_g16x16_ortho", "saliency_calibrated_centre"]
     assert all(spec.hyperparams["glimpse_diagnostics"] is True for spec in remedies.values())
     kwargs = {name: spec.hyperparams["policy_kwargs"] for name, spec in remedies.items()}
     # The paper's network is named (the policy's default has remedies); the spec pins every entry's remedies.
@@ -228,6 +230,12 @@ def test_remedies_and_ablations_studies_select_their_switches():
     tiles = kwargs["tiles_fixed_plain_ortho"]
     assert (tiles["n_glimpses"], tiles["glimpse_size"], tiles["remedies"]) == (16, 16, ["slots"])
     assert tiles["glimpse_kwargs"] == {**plain, "use_emission": False, "weight_init": "orthogonal"}
+    moving = kwargs["saliency_calibrated_slots_plain_g16x16_ortho"]  # the same tiles, placed by saliency
+    moving_glimpse = {key: value for key, value in moving["glimpse_kwargs"].items() if key != "saliency_prior"}
+    assert moving["glimpse_kwargs"]["saliency_prior"] == "calibrated"
+    assert {**moving, "remedies": ["slots"], "glimpse_kwargs": {**moving_glimpse, "use_emission": False}} == tiles
+    assert kwargs["saliency_calibrated_centre"] == {**kwargs["saliency_centre"],
+                                                    "glimpse_kwargs": {"saliency_prior": "calibrated"}}
     assert kwargs["saliency_reinforce_centre"]["glimpse_kwargs"]["placement_noise"] == 0.2
     assert kwargs["saliency_reinforce_centre"]["remedies"] == ["saliency", "centre"]
     assert remedies["saliency_target_centre"].hyperparams["placement_target_coef"] == 1.0
@@ -264,6 +272,11 @@ def test_remedies_and_ablations_studies_select_their_switches():
     tiles_encoder = AGDQNPolicy(space, spaces.Discrete(3), lambda _: 1e-4, **tiles).q_net.encoder
     pixels = ((tiles_encoder.init_locations + 1) * 32).tolist()
     assert sorted(pixels) == sorted([[x, y] for x in (8.0, 24.0, 40.0, 56.0) for y in (8.0, 24.0, 40.0, 56.0)])
+    # On a flat frame the saliency places the moving tiles on the fixed ones.
+    moving_policy = AGDQNPolicy(space, spaces.Discrete(3), lambda _: 1e-4, **moving)
+    flat = th.full((1, 3, 64, 64), 100, dtype=th.uint8)
+    placed = moving_policy.q_net.diagnostics(flat, moving_policy.q_net.initial_state(1)).locations[0]
+    assert float((placed - tiles_encoder.init_locations).abs().max()) < 1e-4
 
 
 def test_a_remedies_run_records_where_its_glimpses_looked(tmp_path):

@@ -40,6 +40,39 @@ def test_a_flat_frame_places_the_glimpses_by_the_prior_alone_near_the_initial_la
     assert bool((locations[0].sign() == layout.sign()).all())
 
 
+def test_the_gaussian_prior_pulls_the_glimpses_inwards_and_the_calibrated_one_starts_them_on_the_layout() -> None:
+    """A bump that the map cuts off at the edge has its soft-argmax nearer the centre than its own centre."""
+    # AG-DQN's default network at 64 px: 4 glimpses of 16 px, the centred layout, bins kept inside (extent 0.75).
+    layout, extent = th.tensor([[0.0, 0.0], [0.5, -0.5], [-0.5, 0.5], [0.5, 0.5]]), inside_extent(16, (64, 64))
+    flat = th.full((1, 3, 64, 64), 0.4)
+    with th.no_grad():
+        gaussian = SaliencyEmission(3, (64, 64), 4, layout, map_size=16, extent=extent)(flat)[0]
+        calibrated = SaliencyEmission(3, (64, 64), 4, layout, map_size=16, extent=extent, prior="calibrated")(flat)[0]
+    # The layout's 16 and 48 px become about 24 and 40 px: the four 16 px glimpses overlap by half.
+    assert float(gaussian[1, 0]) * 32 == pytest.approx(8.2, abs=0.3)
+    assert bool((gaussian[1:].abs() < layout[1:].abs() - 0.2).all())
+    th.testing.assert_close(calibrated, layout, atol=1e-5, rtol=0)
+    # A target beyond the outermost bin centre (0.9375 on 16 bins) is kept just inside it.
+    edge = SaliencyEmission(3, (64, 64), 1, th.tensor([[0.99, 0.0]]), map_size=16, prior="calibrated")
+    with th.no_grad():
+        assert float(edge(flat)[0, 0, 0]) == pytest.approx(0.9375 - 0.01, abs=1e-4)
+
+
+def test_calibrated_prior_means_invert_the_soft_argmax() -> None:
+    from sb3_agdqn.nets.agdqn.saliency import calibrated_prior_means, soft_argmax_1d
+
+    centres, targets = bin_centres(12, 0.75), th.linspace(-0.6, 0.6, 7)
+    means = calibrated_prior_means(targets, centres, 0.5)
+    th.testing.assert_close(soft_argmax_1d(means, centres, 0.5), targets, atol=1e-5, rtol=0)
+    assert bool((means.abs() >= targets.abs()).all())  # each mean moves outwards, never inwards
+
+
+def test_the_calibrated_prior_still_follows_the_frame() -> None:
+    policy = make_policy(("saliency",), glimpse_kwargs={"saliency_prior": "calibrated"})
+    left, right = cut_locations(policy, frame_with_square(2, 14)), cut_locations(policy, frame_with_square(26, 14))
+    assert float((left - right).abs().max()) * IMAGE / 2 > 0.5, "a moved object must move a glimpse"
+
+
 def test_the_placement_follows_what_is_in_the_frame() -> None:
     policy = make_policy(("saliency",))
     left, right = cut_locations(policy, frame_with_square(2, 14)), cut_locations(policy, frame_with_square(26, 14))
@@ -163,6 +196,8 @@ def test_emission_lr_multiplier_applies_to_the_saliency_module() -> None:
         (["saliency"], {"saliency_map_size": 64}, r"`saliency_map_size` \(64\) must not exceed"),
         (["saliency"], {"saliency_map_size": 1}, "`saliency_map_size` must be an int >= 2"),
         (["saliency"], {"saliency_prior_width": 0.0}, "`saliency_prior_width` must be > 0"),
+        (["saliency"], {"saliency_prior": "uniform"}, r"`saliency_prior` must be one of \('gaussian', 'calibrated'\)"),
+        ([], {"saliency_prior": "calibrated"}, "`saliency_prior='calibrated'` needs the remedy 'saliency'"),
     ],
 )
 def test_bad_saliency_values_raise_clear_errors(remedies: list, glimpse: dict, message: str) -> None:

@@ -327,6 +327,18 @@ STUDIES: dict[str, list[StudyEntry]] = {
         _remedy("tiles_fixed_plain_ortho", "AG-DQN 16 fixed 16 px tiles (the whole frame), tokens kept apart, no "
                 "attention or gates, orthogonal init", remedies=["slots"], n_glimpses=16,
                 glimpse_kwargs={**PLAIN_CORE, "use_emission": False, "weight_init": "orthogonal"}),
+        # Its pair: the same tiles placed by the saliency maps, so that the two differ only in whether the tiles move.
+        # The Gaussian priors' soft-argmax starts the glimpses nearer the centre than their layout (16 x 16 px: in
+        # 16-48 px, not 8-56; the earlier 16 x 16 entries never tiled the frame): calibrated priors start them on the
+        # tiles (and no "centre", whose layout would move one tile onto the image centre).
+        _remedy("saliency_calibrated_slots_plain_g16x16_ortho", "AG-DQN 16 x 16 px placed by saliency from the tiles, "
+                "tokens kept apart, no attention or gates, orthogonal init", remedies=["saliency", "slots"],
+                n_glimpses=16, glimpse_kwargs={**PLAIN_CORE, "weight_init": "orthogonal",
+                                               "saliency_prior": "calibrated"}),
+        # The default network's four 16 px glimpses start at 24-40 px where its layout says 16-48 px: they overlap by
+        # half and see 16% of the frame, not 25%. The same network with the priors calibrated onto the layout.
+        _remedy("saliency_calibrated_centre", "AG-DQN (default network), saliency priors calibrated onto the layout",
+                remedies=["saliency", "centre"], glimpse_kwargs={"saliency_prior": "calibrated"}),
     ],
     "ablations": [
         StudyEntry("agdqn", "AG-DQN", "agdqn"),

@@ -56,7 +56,7 @@ from sb3_agdqn.nets.agdqn.extraction import ExtractionNetwork
 from sb3_agdqn.nets.agdqn.gating import GatingMechanism
 from sb3_agdqn.nets.agdqn.gist import GistNetwork
 from sb3_agdqn.nets.agdqn.placement import check_placement_noise
-from sb3_agdqn.nets.agdqn.saliency import SaliencyEmission, spatial_softmax
+from sb3_agdqn.nets.agdqn.saliency import SALIENCY_PRIORS, SaliencyEmission, spatial_softmax
 from sb3_agdqn.nets.agdqn.spatial_transformer import (
     SpatialTransformer,
     centred_initial_locations,
@@ -188,6 +188,10 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
     :param saliency_prior_width: remedy "saliency": width of each glimpse's initial Gaussian prior (normalised
         units, the image spans 2)
     :param saliency_gain: remedy "saliency": initial weight of the frame's standardised maps against the prior
+    :param saliency_prior: remedy "saliency": ``"gaussian"`` (bumps centred on the layout; their soft-argmax starts
+        the glimpses nearer the image centre than the layout, 16 px at 64 px: 24-40 px where the layout says 16-48) or
+        ``"calibrated"`` (bumps moved so that a flat frame places every glimpse on the layout itself; not in the paper;
+        see :class:`~sb3_agdqn.nets.agdqn.saliency.SaliencyEmission`)
     :param placement_noise: standard deviation (normalised units, the image spans 2) of the offsets added to the
         glimpse locations in training forward passes with gradient, for the placement's REINFORCE loss; 0 (the
         default, and the paper) adds none
@@ -233,6 +237,7 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         saliency_channels: int = 16,
         saliency_prior_width: float = 0.5,
         saliency_gain: float = 1.0,
+        saliency_prior: str = "gaussian",
         placement_noise: float = 0.0,
         placement_target_bottom_up: bool = False,
         weight_init: str = "default",
@@ -284,6 +289,10 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         # "current": the state's locations are those the step cut, emitted in attend from the step's frame.
         self.gist_timing = gist_timing
         use_saliency = "saliency" in remedies
+        if saliency_prior not in SALIENCY_PRIORS:
+            raise ValueError(f"`saliency_prior` must be one of {SALIENCY_PRIORS}, got {saliency_prior!r}")
+        if saliency_prior != "gaussian" and not use_saliency:
+            raise ValueError(f"`saliency_prior={saliency_prior!r}` needs the remedy 'saliency' in `remedies`")
         if use_saliency and not use_emission:
             raise ValueError("the remedy 'saliency' replaces the Emission Network: it cannot be combined with "
                              "`use_emission=False`")
@@ -345,6 +354,7 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
                 n_channels, (height, width), n_glimpses, self.init_locations, condition_dim=memory_size,
                 map_size=min(16, height, width) if saliency_map_size is None else saliency_map_size,
                 hidden_channels=saliency_channels, prior_width=saliency_prior_width, gain=saliency_gain, extent=extent,
+                prior=saliency_prior,
             )
         else:
             self.emission = EmissionNetwork(
