@@ -284,7 +284,7 @@ def test_a_remedies_run_records_where_its_glimpses_looked(tmp_path):
                        image_size=36, overrides=TINY)[0]
     run_one(spec, tmp_path / "runs", verbose=0)
     lines = (tmp_path / "runs" / "all" / "seed_0" / "glimpses.csv").read_text().splitlines()
-    assert lines[0].split(",")[:4] == ["timesteps", "centre_seen", "padding", "spread_px"]
+    assert lines[0].split(",")[:5] == ["timesteps", "centre_seen", "padding", "frame_covered", "spread_px"]
     assert "covers_obstacle_ahead" in lines[0] and len(lines) == 1 + 3  # evaluations at 0, 100 and 200 steps
     assert float(lines[1].split(",")[1]) == 1.0  # before training the centre remedy has a glimpse on the centre
 
@@ -495,9 +495,11 @@ def test_glimpse_usage_of_fixed_and_moving_glimpses(use_emission, paper):
     if not use_emission:
         # Fixed on the initial 2x2 grid (centres at +-0.5): 16-px glimpses on 64 px miss the centre, stay inside.
         # The default's centred layout (its remedies resolve to ["centre"] without emission) always sees it.
-        fixed = {key: usage[key] for key in ("centre_seen", "padding", "spread_px", "widest_spread_px", "moved_px")}
-        assert fixed == dict(centre_seen=0.0 if paper else 1.0, padding=0.0, spread_px=0.0, widest_spread_px=0.0,
-                             moved_px=0.0)
+        # Either way the four boxes do not overlap: they cover a quarter of the frame's pixels.
+        keys = ("centre_seen", "padding", "frame_covered", "spread_px", "widest_spread_px", "moved_px")
+        fixed = {key: usage[key] for key in keys}
+        assert fixed == dict(centre_seen=0.0 if paper else 1.0, padding=0.0, frame_covered=0.25, spread_px=0.0,
+                             widest_spread_px=0.0, moved_px=0.0)
     else:
         assert usage["moved_px"] > 0 and 0 <= usage["padding"] < 1 and 0 <= usage["centre_seen"] <= 1
         assert usage["widest_spread_px"] >= usage["spread_px"]
@@ -510,16 +512,16 @@ def test_failures_markdown_shows_the_obstacle_ahead_columns():
     from sb3_agdqn.experiments.failures import failures_markdown
 
     counts = {name: 0 for name in EPISODE_OUTCOMES} | {"success": 5}
-    usage = dict(centre_seen=0.5, padding=0.1, spread_px=1.2, widest_spread_px=3.4, moved_px=2.0,
+    usage = dict(centre_seen=0.5, padding=0.1, frame_covered=0.2, spread_px=1.2, widest_spread_px=3.4, moved_px=2.0,
                  covers_obstacle_ahead=0.25, obstacle_ahead=0.8)
-    old = {key: value for key, value in usage.items() if key != "widest_spread_px"}  # a failures.json before it
+    old = {key: value for key, value in usage.items() if key not in ("widest_spread_px", "frame_covered")}  # before
     result = {"episodes": 10, "env_id": "UAVObstacleAvoidanceSmall-v0", "env_kwargs": {}, "rows": {},
               "runs": {"agdqn/seed_0": counts, "agdqn/seed_1": counts},
               "glimpses": {"agdqn/seed_0": usage, "agdqn/seed_1": {**old, "covers_obstacle_ahead": float("nan")}}}
     text = failures_markdown(result)
-    assert "| spread (px) | widest (px) | moved (px) | covers ahead | ahead |" in text
-    assert "| agdqn/seed_0 | 50% | 50% | 10% | 1.2 | 3.4 | 2.0 | 25% | 80% |" in text
-    assert "| agdqn/seed_1 | 50% | 50% | 10% | 1.2 | - | 2.0 | - | 80% |" in text
+    assert "| covered | spread (px) | widest (px) | moved (px) | covers ahead | ahead |" in text
+    assert "| agdqn/seed_0 | 50% | 50% | 10% | 20% | 1.2 | 3.4 | 2.0 | 25% | 80% |" in text
+    assert "| agdqn/seed_1 | 50% | 50% | 10% | - | 1.2 | - | 2.0 | - | 80% |" in text
 
 
 def test_failures_without_models_is_a_clear_error(tmp_path, capsys):

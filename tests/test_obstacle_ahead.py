@@ -175,3 +175,16 @@ def test_a_retina_glimpse_covers_what_its_outermost_patch_holds() -> None:
     beside = (42.0, 30.0, 46.0, 34.0)  # pixels: 10-14 px right of the centre, outside the 1x box [24, 40]
     region = tuple(value / 32 - 1 for value in beside)  # in [-1, 1] units
     assert not plain._overlaps(used, region) and retina._overlaps(used, region)
+
+
+def test_frame_covered_counts_overlapping_glimpses_once() -> None:
+    env = DummyVecEnv([lambda: gym.make(SMALL)])
+    kwargs = dict(n_glimpses=4, glimpse_size=16, remedies=["centre"], glimpse_kwargs=dict(use_emission=False))
+    recorder = GlimpseUsageRecorder(AGDQN("AGDQNPolicy", env, buffer_size=100, seed=0, policy_kwargs=kwargs), env)
+    apart = np.array([[-0.75, -0.75], [0.75, -0.75], [-0.75, 0.75], [0.75, 0.75]])  # the four corners, 16 px each
+    assert recorder._frame_covered(apart) == pytest.approx(4 * 16 * 16 / 64**2)
+    assert recorder._frame_covered(np.zeros((4, 2))) == pytest.approx(16 * 16 / 64**2)  # all four on the centre
+    half_over = np.array([[0.0, 0.0], [0.25, 0.0], [-0.75, -0.75], [-0.75, -0.75]])  # 8 px apart: 16 x 24 px
+    assert recorder._frame_covered(half_over) == pytest.approx((16 * 24 + 16 * 16) / 64**2)
+    outside = np.array([[1.0, 1.0], [1.0, 1.0], [1.0, 1.0], [1.0, 1.0]])  # a quarter of each box is in the frame
+    assert recorder._frame_covered(outside) == pytest.approx(8 * 8 / 64**2)

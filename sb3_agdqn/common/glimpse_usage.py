@@ -54,6 +54,10 @@ class GlimpseUsageRecorder:
         scales = getattr(getattr(policy.q_net.encoder, "spatial_transformer", None), "scales", (1,))
         self.seen_half = self.half * max(scales)
         self.pixels = np.array([width, height]) / 2  # [-1, 1] units -> pixels
+        # The pixel centres of each axis in [-1, 1] units (align_corners=False), for the share of the frame covered.
+        self.pixel_x = (2 * np.arange(width) + 1) / width - 1
+        self.pixel_y = (2 * np.arange(height) + 1) / height - 1
+        self.covered: list[float] = []
         self.per_step: dict[int, list[np.ndarray]] = {}
         self.centre: list[bool] = []
         self.padding: list[float] = []
@@ -93,6 +97,7 @@ class GlimpseUsageRecorder:
         self.centre.append(bool(np.any(np.all(np.abs(used) <= self.seen_half, axis=1))))
         inside = np.clip(np.minimum(used + self.half, 1) - np.maximum(used - self.half, -1), 0, None) / (2 * self.half)
         self.padding.append(float(1 - inside.prod(axis=1).mean()))
+        self.covered.append(self._frame_covered(used))
         self.per_step.setdefault(self._t, []).append(used)
         done = bool(step["dones"][0])
         if not start and self._previous_used is not None:
@@ -112,6 +117,12 @@ class GlimpseUsageRecorder:
         self._next_regions, self._next_known = self._regions(at_start=False)
         self._t += 1
 
+    def _frame_covered(self, used: np.ndarray) -> float:
+        """The share of the frame's pixels whose centre lies inside at least one glimpse box (their union)."""
+        in_x = np.abs(self.pixel_x[None, :] - used[:, :1]) < self.half[0]  # (K, W)
+        in_y = np.abs(self.pixel_y[None, :] - used[:, 1:]) < self.half[1]  # (K, H)
+        return float((in_y[:, :, None] & in_x[:, None, :]).any(axis=0).mean())
+
     def _overlaps(self, used: np.ndarray, region: Region) -> bool:
         u0, v0, u1, v1 = region
         low, high = used - self.seen_half, used + self.seen_half
@@ -123,7 +134,9 @@ class GlimpseUsageRecorder:
         shares); ``padding`` is that of its 1x patch.
 
         :return: ``centre_seen`` (share of steps with the image centre, the flight direction, inside a glimpse),
-            ``padding`` (mean share of a glimpse outside the image: zero padding), ``spread_px`` (std of a
+            ``padding`` (mean share of a glimpse outside the image: zero padding), ``frame_covered`` (mean share
+            of the frame's pixels inside the union of the glimpse boxes, their 1x patches: overlaps count once,
+            unlike the paper's nominal coverage K g^2 / (H W)), ``spread_px`` (std of a
             glimpse's position across episodes at the same step, mean over steps, glimpses and axes, in pixels:
             ~0 means the placement ignores the images), ``widest_spread_px`` (the same std averaged over the steps
             only, then the largest over the glimpses and the two axes: a glimpse that follows obstacles sideways
@@ -139,6 +152,7 @@ class GlimpseUsageRecorder:
         return dict(
             centre_seen=float(np.mean(self.centre)) if self.centre else nan,
             padding=float(np.mean(self.padding)) if self.padding else nan,
+            frame_covered=float(np.mean(self.covered)) if self.covered else nan,
             spread_px=float(np.mean(spreads)) if spreads else nan,
             widest_spread_px=float(np.mean(spreads, axis=0).max()) if spreads else nan,
             moved_px=float(np.mean(self.moved)) if self.moved else nan,

@@ -145,7 +145,8 @@ def failures_markdown(result: dict[str, Any]) -> str:
             "## Where the glimpses look (AG-DQN runs)",
             "",
             "Over the same episodes: *centre seen*, share of steps with the image centre (the flight direction) "
-            "inside a glimpse; *padding*, mean share of a glimpse outside the image; *spread*, std of a glimpse's "
+            "inside a glimpse; *padding*, mean share of a glimpse outside the image; *covered*, mean share of the "
+            "frame's pixels inside at least one glimpse (overlaps count once); *spread*, std of a glimpse's "
             "position across episodes at the same step (pixels; near 0 means the placement ignores the images; the "
             "mean over glimpses and axes); *widest*, the same for the glimpse and axis that vary most; "
             "*moved*, mean distance a glimpse moves per step (pixels); *covers ahead*, share of the steps with an "
@@ -153,16 +154,17 @@ def failures_markdown(result: dict[str, Any]) -> str:
             "face at flight altitude (- where the env cannot tell: another camera than the default); *ahead*, share "
             "of steps with such an obstacle; *covers nearest*, the same for the nearest obstacle in view.",
             "",
-            "| run | success | centre seen | padding | spread (px) | widest (px) | moved (px) | covers ahead | ahead "
-            "| covers nearest |",
-            "|---|---|---|---|---|---|---|---|---|---|",
+            "| run | success | centre seen | padding | covered | spread (px) | widest (px) | moved (px) | covers ahead "
+            "| ahead | covers nearest |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for run, usage in result["glimpses"].items():
             success = result["runs"][run]["success"] / result["episodes"]
             covers, ahead = usage.get("covers_obstacle_ahead", nan), usage.get("obstacle_ahead", nan)
             nearest = usage.get("covers_nearest_obstacle", nan)  # failures.json files before session 12 lack it
             widest = usage.get("widest_spread_px", nan)  # and before session 13 this
+            covered = usage.get("frame_covered", nan)  # and before session 21 this
             lines.append(f"| {run} | {success:.0%} | {usage['centre_seen']:.0%} | {usage['padding']:.0%} | "
-                         f"{usage['spread_px']:.1f} | {_pixels(widest)} | {usage['moved_px']:.1f} | {_share(covers)} | "
-                         f"{_share(ahead)} | {_share(nearest)} |")
+                         f"{_share(covered)} | {usage['spread_px']:.1f} | {_pixels(widest)} | "
+                         f"{usage['moved_px']:.1f} | {_share(covers)} | {_share(ahead)} | {_share(nearest)} |")
     return "\n".join(lines) + "\n"
