@@ -52,7 +52,7 @@ def calibrated_prior_means(targets: th.Tensor, centres: th.Tensor, width: float)
     The Gaussian means whose soft-argmax over ``centres`` (bins of one axis) is ``targets`` ``(N,)``.
 
     A bump of ``width`` centred on a target near an edge has part of its mass cut off by the map, so its soft-argmax
-    lies nearer the centre than the target (a bump of 0.5 on 16 bins puts a target at 0.75 at 0.51). The soft-argmax
+    lies nearer the centre than the target (a bump of 0.5 on 16 bins puts a target at 0.75 at 0.50). The soft-argmax
     grows monotonically with the mean, so bisection finds the mean that puts it on the target. Targets beyond the
     outermost bin centres are first brought ``_CALIBRATION_MARGIN`` inside them.
     """
