@@ -147,7 +147,6 @@ def summarize(groups: dict[str, list[Run]], thresholds: tuple[float, ...] = DEFA
             ),
             late={m: _stat([late_mean(run.rows, m) for run in finished], seed=100 * index + 60 + k)
                   for k, m in enumerate(LATE_METRICS)},
-            late_evaluations=LATE_EVALUATIONS,
             reach={},
         )
         for threshold in thresholds:
@@ -357,8 +356,7 @@ def markdown(summary: dict[str, Any], anchors: dict[str, Any], gamma: float, met
             lines.append(f"| {ranked['label']} | {ranked['mean']:.2f} | {ranked['rank']:g} | [{low:g}, {high:g}] | "
                          f"{ranked['p_best']:.2f} | {above} |")
     if late_ranking:
-        n_late = next(iter(summary.values()))["late_evaluations"]
-        lines += ["", f"## Late success (the mean of each run's last {n_late} evaluations)", "",
+        lines += ["", f"## Late success (the mean of each run's last {LATE_EVALUATIONS} evaluations)", "",
                   "The same ranking on a steadier measure: a run's last evaluation alone can catch a policy that "
                   "oscillates between evaluations at a high or a low point. Runs with fewer evaluations are left "
                   "out.", "",
@@ -473,6 +471,6 @@ def make_report(
         text += "\n" + agreement_markdown(agreement, list(groups))
     atomic_write_text(out_dir / "results.md", text)
     data = dict(meta=meta, anchors=anchors, anchors_gamma=gamma, algorithms=summary, figures=figures,
-                ranking=ranked, ranking_late=ranked_late, agreement=agreement)
+                ranking=ranked, ranking_late=ranked_late, late_evaluations=LATE_EVALUATIONS, agreement=agreement)
     write_json(out_dir / "summary.json", data)
     return data

@@ -335,8 +335,8 @@ STUDIES: dict[str, list[StudyEntry]] = {
                 "tokens kept apart, no attention or gates, orthogonal init", remedies=["saliency", "slots"],
                 n_glimpses=16, glimpse_kwargs={**PLAIN_CORE, "weight_init": "orthogonal",
                                                "saliency_prior": "calibrated"}),
-        # The default network's four 16 px glimpses start at 24-40 px where its layout says 16-48 px: they overlap by
-        # half and see 16% of the frame, not 25%. The same network with the priors calibrated onto the layout.
+        # The default network's four 16 px glimpses start at 24-40 px where its layout says 16-48 px: they overlap and
+        # see 20% of a flat frame (22% of real ones), not 25%. The same network with the priors calibrated onto it.
         _remedy("saliency_calibrated_centre", "AG-DQN (default network), saliency priors calibrated onto the layout",
                 remedies=["saliency", "centre"], glimpse_kwargs={"saliency_prior": "calibrated"}),
     ],

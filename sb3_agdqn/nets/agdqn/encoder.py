@@ -56,7 +56,7 @@ from sb3_agdqn.nets.agdqn.extraction import ExtractionNetwork
 from sb3_agdqn.nets.agdqn.gating import GatingMechanism
 from sb3_agdqn.nets.agdqn.gist import GistNetwork
 from sb3_agdqn.nets.agdqn.placement import check_placement_noise
-from sb3_agdqn.nets.agdqn.saliency import SALIENCY_PRIORS, SaliencyEmission, spatial_softmax
+from sb3_agdqn.nets.agdqn.saliency import SaliencyEmission, spatial_softmax
 from sb3_agdqn.nets.agdqn.spatial_transformer import (
     SpatialTransformer,
     centred_initial_locations,
@@ -289,8 +289,7 @@ class GlimpseNetworkEncoder(RecurrentEncoder):
         # "current": the state's locations are those the step cut, emitted in attend from the step's frame.
         self.gist_timing = gist_timing
         use_saliency = "saliency" in remedies
-        if saliency_prior not in SALIENCY_PRIORS:
-            raise ValueError(f"`saliency_prior` must be one of {SALIENCY_PRIORS}, got {saliency_prior!r}")
+        # SaliencyEmission checks the value; without saliency the prior would be ignored, so only the default passes.
         if saliency_prior != "gaussian" and not use_saliency:
             raise ValueError(f"`saliency_prior={saliency_prior!r}` needs the remedy 'saliency' in `remedies`")
         if use_saliency and not use_emission:
