@@ -25,7 +25,7 @@ from sb3_agdqn.experiments.stats import (
     mcnemar_exact_p,
     probability_of_improvement,
 )
-from sb3_agdqn.experiments.studies import REPO_CONFIG_DIR, StudyError, parse_set
+from sb3_agdqn.experiments.studies import REPO_CONFIG_DIR, STUDIES, StudyError, parse_set
 
 TINY = {"*": dict(learning_starts=150, buffer_size=400, batch_size=4, target_update_interval=100)}
 
@@ -137,6 +137,13 @@ def test_studies_build_their_specs():
     assert small_kwargs["glimpse_size"] == round(base_kwargs["glimpse_size"] * 36 / base_size)
 
 
+def test_study_entry_names_are_unique():
+    # The run folders and --algos are keyed by name: a second entry of the same name would silently shadow the first.
+    for study, entries in STUDIES.items():
+        names = [entry.name for entry in entries]
+        assert len(names) == len(set(names)), (study, sorted({n for n in names if names.count(n) > 1}))
+
+
 def test_remedies_and_ablations_studies_select_their_switches():
     from gymnasium import spaces
 
@@ -159,7 +166,8 @@ def test_remedies_and_ablations_studies_select_their_switches():
                               "saliency_slots_centre_16x9_ortho", "saliency_slots_centre_g16x16_ortho",
                               "saliency_slots_centre_g8_ortho", "whole_frame_plain_ortho",
                               "saliency_slots_plain_centre_16x9_ortho", "tiles_fixed_plain_ortho",
-                              "saliency_calibrated_slots_plain_g16x16_ortho", "saliency_calibrated_centre"]
+                              "saliency_calibrated_slots_plain_g16x16_ortho", "saliency_calibrated_centre",
+                              "saliency_gist_slots_plain_centre_ortho"]
     assert all(spec.hyperparams["glimpse_diagnostics"] is True for spec in remedies.values())
     kwargs = {name: spec.hyperparams["policy_kwargs"] for name, spec in remedies.items()}
     # The paper's network is named (the policy's default has remedies); the spec pins every entry's remedies.

@@ -341,10 +341,9 @@ STUDIES: dict[str, list[StudyEntry]] = {
                 remedies=["saliency", "centre"], glimpse_kwargs={"saliency_prior": "calibrated"}),
         # Fixed tiles over the whole frame got 0.86 where the moving glimpses on a quarter of it got 0.73-0.78
         # (round 18): coverage, not the cutting. EDRAM's answer keeps the glimpses few: a coarse view of the whole
-        # frame (the gist, 16 x 16 px pooled) beside them, here into the gating alone (a periphery). On the default
-        # network, and on the plain fusion with tokens apart and the init that took the tiles to 0.86.
-        _remedy("saliency_gist_centre", "AG-DQN (default network) with a 16 x 16 px gist of the frame (periphery)",
-                remedies=["saliency", "gist", "centre"], glimpse_kwargs={"gist_to_gating": True}),
+        # frame (the gist, 16 x 16 px pooled) beside them, into the gating alone (a periphery). `saliency_gist_centre`
+        # above puts it on the default network (screened under imitation only); here on the plain fusion with the
+        # tokens apart and the init that took the tiles to 0.86.
         _remedy("saliency_gist_slots_plain_centre_ortho", "AG-DQN 4 x 16 px with a gist periphery, tokens kept apart, "
                 "no attention or gates, orthogonal init", remedies=["saliency", "gist", "slots", "centre"],
                 glimpse_kwargs={**PLAIN_CORE, "weight_init": "orthogonal", "gist_to_gating": True}),
