@@ -43,3 +43,53 @@ def test_table2_merges_failures_and_answers_fig7(tmp_path: Path, monkeypatch: py
     assert "| more 9 px glimpses | 5 (16 x 9 px) | 4 (4 x 9 px) | 0.50 |" in lines
     assert "Not run yet: setting(s) 2, 3, 6." in lines
     assert (tmp_path / "table2.png").stat().st_size > 0
+
+
+def _curve(folder: Path, success: float, steps: int = 20000) -> None:
+    folder.mkdir(parents=True)
+    (folder / "curve.csv").write_text(f"timesteps,success_rate\n4000,0.5\n{steps},{success}\n")
+
+
+def _failures(folder: Path, name: str, forward: list[int], usage: list[dict] | None = None, first: int = 0) -> None:
+    runs = {f"{name}/seed_{k}": dict(success=100 - f, forward_into_obstacle=f) for k, f in enumerate(forward, first)}
+    glimpses = {f"{name}/seed_{k}": u for k, u in enumerate(usage or [], first)}
+    folder.mkdir(parents=True)
+    (folder / "failures.json").write_text(json.dumps(dict(runs=runs, glimpses=glimpses)))
+
+
+def test_acceptance_scorecard_reads_each_criterion(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    for seed, success in enumerate([0.9, 0.9, 0.9]):
+        _curve(tmp_path / f"init/runs/drqn_ortho/seed_{seed}", success)
+    _curve(tmp_path / "init/extra_seeds/runs/drqn_ortho/seed_3", 0.9)
+    _curve(tmp_path / "init/extra_seeds/runs/drqn_ortho/seed_4", 1.0, steps=12000)  # unfinished: left out
+    _failures(tmp_path / "recipe/ortho_failures", "ortho", [10, 10, 10])
+    _failures(tmp_path / "init/extra_seeds/drqn_ortho_failures", "drqn_ortho", [10], first=3)
+    kwargs = dict(n_glimpses=4, glimpse_size=16)
+    summary = dict(algorithms=dict(
+        moving=dict(policy="AGDQNPolicy", hyperparams=dict(policy_kwargs=kwargs)),
+        fixed=dict(policy="AGDQNPolicy", hyperparams=dict(policy_kwargs={**kwargs, "glimpse_kwargs": {
+            "use_emission": False}})),
+        baseline=dict(policy="DRQNPolicy", hyperparams={})))
+    (tmp_path / "remedies").mkdir()
+    (tmp_path / "remedies/summary.json").write_text(json.dumps(summary))
+    for seed, success in enumerate([0.95, 0.95, 0.85]):
+        _curve(tmp_path / f"remedies/runs/moving/seed_{seed}", success)
+        _curve(tmp_path / f"remedies/runs/fixed/seed_{seed}", 0.5)
+    spread = [dict(widest_spread_px=w, covers_obstacle_ahead=c) for w, c in ((8, 0.9), (9, 0.8), (10, 0.95))]
+    _failures(tmp_path / "remedies/moving_failures", "moving", [5, 5, 5], spread)
+    _failures(tmp_path / "remedies/fixed_failures", "fixed", [20, 20, 20], spread[:2])
+    acceptance = runpy.run_path(str(ROOT / "docs/results/acceptance.py"))
+    acceptance["main"](tmp_path)
+    out = capsys.readouterr().out
+    # DRQN: 4 finished seeds at 0.9; forward into an obstacle 40 of 400 episodes.
+    assert "Reference: DRQN (zoo config, orthogonal init), 4 seeds, final success 0.900" in out
+    assert "forward into an obstacle 10% over 4 runs" in out
+    rows = {line.split(" | ")[0][2:]: line.split(" | ") for line in out.splitlines() if line.startswith("| remedies/")}
+    assert set(rows) == {"remedies/moving", "remedies/fixed"}  # the baseline policy is not an AG-DQN entry
+    moving, fixed = rows["remedies/moving"], rows["remedies/fixed"]
+    # P(> DRQN): 8 of the 12 seed pairs (0.95 > 0.9; 0.85 < 0.9).
+    assert moving[4] == "0.67" and moving[5] == "5%" and moving[6] == "8.0-10.0 (g/2 = 8)" and moving[7] == "80-95%"
+    assert moving[8] == "xxxx |"
+    # Fixed glimpses never meet the spread; a usage measure missing for one run fails "in every run".
+    assert fixed[6] == "fixed" and fixed[8] == ".... |"
+    assert "all four: remedies/moving." in out
