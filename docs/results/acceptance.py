@@ -32,9 +32,10 @@ STUDIES = ("remedies", "glimpses", "ablations")
 REPEATS = {("ablations", "agdqn")}
 STEPS = 20000
 MIN_SEEDS = 3
-# DRQN's five seeds: (study folder, entry of its runs, the failures folder, the entry name the failures use).
-DRQN_PARTS = (("init", "drqn_ortho", "recipe/ortho_failures", "ortho"),
-              ("init/extra_seeds", "drqn_ortho", "init/extra_seeds/drqn_ortho_failures", "drqn_ortho"))
+# DRQN's five seeds: (folder of its runs, their entry, the folder of its failures runs, the entry name they use).
+# Seeds 0-2 are the recipe study's `ortho` runs, copied into the init study as `drqn_ortho`.
+DRQN_PARTS = (("init", "drqn_ortho", "recipe", "ortho"),
+              ("init/extra_seeds", "drqn_ortho", "init/extra_seeds", "drqn_ortho"))
 
 
 @dataclass
@@ -96,7 +97,7 @@ def drqn(root: Path) -> Entry:
     entry = Entry("DRQN (zoo config, orthogonal init)", "whole frame", 0, False, {})
     for folder, name, failures_folder, alias in DRQN_PARTS:
         entry.finals.update(finals(root / folder / "runs" / name))
-        outcomes, _ = failures(root / failures_folder.rsplit("/", 1)[0], name, alias)
+        outcomes, _ = failures(root / failures_folder, name, alias)
         entry.outcomes.update(outcomes)
     return entry
 
