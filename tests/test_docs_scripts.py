@@ -5,6 +5,7 @@ import runpy
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from sb3_agdqn.experiments.studies import glimpse_settings
@@ -93,3 +94,25 @@ def test_acceptance_scorecard_reads_each_criterion(tmp_path: Path, capsys: pytes
     # Fixed glimpses never meet the spread; a usage measure missing for one run fails "in every run".
     assert fixed[6] == "fixed" and fixed[8] == ".... |"
     assert "all four: remedies/moving." in out
+
+
+def test_acceptance_usage_against_flight(capsys: pytest.CaptureFixture[str]) -> None:
+    acceptance = runpy.run_path(str(ROOT / "docs/results/acceptance.py"))
+    assert list(acceptance["ranks"](np.array([3.0, 1.0, 3.0, 2.0]))) == [2.5, 0.0, 2.5, 1.0]
+    entries = []
+    for name, base in (("a", 0.0), ("b", 0.5)):
+        usage = {k: dict(spread_px=base + 0.1 * k, covers_obstacle_ahead=0.5) for k in range(3)}
+        successes = {k: int(100 * (base + 0.1 * k)) for k in range(3)}
+        outcomes = {k: dict(success=v, forward_into_obstacle=100 - v) for k, v in successes.items()}
+        entries.append(acceptance["Entry"](name, "4 x 16 px", 16, True, {k: 0.5 for k in range(3)}, outcomes, usage))
+    acceptance["print_usage_against_flight"](entries)
+    lines = capsys.readouterr().out.splitlines()
+    # The success share rises with the spread in every run and within each entry; a constant measure has no rank order.
+    spread = next(line for line in lines if line.startswith("| spread_px | 6 (2) | success |")).split(" | ")
+    assert spread[3].startswith("+1.00 [") and spread[4].startswith("+1.00 [")
+    # 6 runs in a perfect order: 2 of the 720 orders are as extreme (two-sided), and the p-value is near that.
+    assert float(spread[3][7:-1]) < 0.01
+    # Within each entry only the 3 seeds are shuffled: 2 of 6 orders per entry, a far weaker test.
+    assert float(spread[4].rstrip(" |")[7:-1]) > float(spread[3][7:-1])
+    assert not any(line.startswith("| covers_obstacle_ahead") for line in lines)  # the same in every run: no order
+    assert not any(line.startswith("| widest_spread_px") for line in lines)  # measured in none of the runs

@@ -12,6 +12,11 @@ extra seeds), on the four measured criteria:
 Fixed glimpses (no Emission Network, the whole-frame entries, the tiles) cannot meet 3 by construction. The cost
 criterion (0.5x DRQN's MACs at 227 px) is ``benchmarks/policy_cost.py``'s and is not repeated here.
 
+A second table asks whether criteria 3 and 4 go with flying well: over every run of a moving-glimpse entry with a
+``failures`` run, the rank correlation of its glimpse usage with its success and forward-into-obstacle shares, across
+all runs (entries differ) and within entries (each measure minus its entry's mean: seeds of one config), with a
+permutation p-value (values shuffled among the runs, within each entry for the second).
+
     python docs/results/acceptance.py > docs/results/acceptance.md
 """
 
@@ -143,6 +148,60 @@ def row(entry: Entry, reference: Entry) -> tuple[list[str], list[bool]]:
     return cells, met
 
 
+def permutation_p(x: np.ndarray, y: np.ndarray, groups: np.ndarray, n: int = 5000, seed: int = 0) -> float:
+    """Two-sided p-value of Pearson's r(x, y) when ``x`` is shuffled within each group (one group: plain shuffle)."""
+    rng = np.random.default_rng(seed)
+    observed = abs(np.corrcoef(x, y)[0, 1])
+    members = [np.flatnonzero(groups == g) for g in np.unique(groups)]
+    hits = 0
+    for _ in range(n):
+        shuffled = x.copy()
+        for index in members:
+            shuffled[index] = x[rng.permutation(index)]
+        hits += abs(np.corrcoef(shuffled, y)[0, 1]) >= observed - 1e-12
+    return (hits + 1) / (n + 1)
+
+
+def ranks(values: np.ndarray) -> np.ndarray:
+    """Average ranks (ties share), for Spearman's correlation as Pearson's on ranks."""
+    order = values.argsort(kind="stable")
+    out = np.empty(len(values))
+    out[order] = np.arange(len(values), dtype=float)
+    for value in np.unique(values):
+        tied = values == value
+        out[tied] = out[tied].mean()
+    return out
+
+
+def print_usage_against_flight(entries: list[Entry]) -> None:
+    """Does a glimpse usage measure go with success and with forward into an obstacle, run by run?"""
+    runs = [(e.name, u, e.outcomes[seed]) for e in entries if e.moving for seed, u in e.usage.items()
+            if seed in e.outcomes]
+    if len(runs) < 4:
+        return
+    names = np.array([name for name, _, _ in runs])
+    flight = {kind: np.array([o[kind] / sum(o.values()) for _, _, o in runs]) for kind in ("success",
+                                                                                         "forward_into_obstacle")}
+    print("\n## Glimpse usage against flight, run by run\n")
+    print("| usage measure | runs (entries) | against | Spearman's rho across runs [p] | within entries: r [p] |")
+    print("| --- | ---: | --- | --- | --- |")
+    for measure in ("spread_px", "widest_spread_px", "covers_obstacle_ahead", "centre_seen"):
+        keep = np.array([measure in u for _, u, _ in runs])
+        x = np.array([u.get(measure, np.nan) for _, u, _ in runs])[keep]
+        groups = names[keep]
+        for kind, values in flight.items():
+            y = values[keep]
+            if len(x) < 4 or np.ptp(x) == 0 or np.ptp(y) == 0:
+                continue  # no order to correlate
+            across = np.corrcoef(ranks(x), ranks(y))[0, 1]
+            p_across = permutation_p(ranks(x), ranks(y), np.zeros(len(x)))
+            centred = [v - np.array([v[groups == g].mean() for g in groups]) for v in (x, y)]
+            r_within = np.corrcoef(*centred)[0, 1]
+            p_within = permutation_p(*centred, groups)
+            print(f"| {measure} | {keep.sum()} ({len(set(groups))}) | {kind.replace('_', ' ')} | {across:+.2f} "
+                  f"[{p_across:.3f}] | {r_within:+.2f} [{p_within:.3f}] |")
+
+
 def main(root: Path = RESULTS) -> None:
     reference = drqn(root)
     entries = [e for study in STUDIES for e in study_entries(root, study) if e.finals]
@@ -168,6 +227,7 @@ def main(root: Path = RESULTS) -> None:
           "spread criterion counts as not met.")
     print(f"\n{len(rows)} entries. Meeting each criterion: success {counts[0]}, forward into an obstacle {counts[1]}, "
           f"spread {counts[2]}, obstacle ahead covered {counts[3]}; all four: {', '.join(every) or 'none'}.")
+    print_usage_against_flight(entries)
 
 
 if __name__ == "__main__":
