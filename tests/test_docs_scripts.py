@@ -104,7 +104,8 @@ def test_acceptance_usage_against_flight(capsys: pytest.CaptureFixture[str]) -> 
         usage = {k: dict(spread_px=base + 0.1 * k, covers_obstacle_ahead=0.5) for k in range(3)}
         successes = {k: int(100 * (base + 0.1 * k)) for k in range(3)}
         outcomes = {k: dict(success=v, forward_into_obstacle=100 - v) for k, v in successes.items()}
-        entries.append(acceptance["Entry"](name, "4 x 16 px", 16, True, {k: 0.5 for k in range(3)}, outcomes, usage))
+        entries.append(acceptance["Entry"](name, "4 x 16 px", 16, True, {k: 0.5 for k in range(3)},
+                                           outcomes=outcomes, usage=usage))
     acceptance["print_usage_against_flight"](entries)
     lines = capsys.readouterr().out.splitlines()
     # The success share rises with the spread in every run and within each entry; a constant measure has no rank order.

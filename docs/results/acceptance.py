@@ -52,6 +52,7 @@ class Entry:
     glimpse_size: int
     moving: bool
     finals: dict[int, float]
+    label: str = ""
     outcomes: dict[int, dict] = field(default_factory=dict)
     usage: dict[int, dict] = field(default_factory=dict)
 
@@ -91,7 +92,7 @@ def study_entries(root: Path, study: str) -> list[Entry]:
         moving = (kwargs.get("glimpse_kwargs") or {}).get("use_emission", True) is not False
         size = int(kwargs["glimpse_size"])
         entry = Entry(f"{study}/{name}", f"{kwargs['n_glimpses']} x {size} px", size, moving,
-                      finals(root / study / "runs" / name))
+                      finals(root / study / "runs" / name), spec.get("label", ""))
         entry.outcomes, entry.usage = failures(root / study, name)
         out.append(entry)
     return out
@@ -139,7 +140,8 @@ def row(entry: Entry, reference: Entry) -> tuple[list[str], list[bool]]:
     spread = "fixed" if not entry.moving else (
         f"{span(widest)} (g/2 = {entry.glimpse_size / 2:g})" if widest else "not measured")
     cells = [
-        entry.name, entry.shape, str(len(scores)), f"{scores.mean():.3f} [{low:.3f}, {high:.3f}]", f"{p_drqn:.2f}",
+        f"{entry.name} ({entry.label})" if entry.label else entry.name, entry.shape, str(len(scores)),
+        f"{scores.mean():.3f} [{low:.3f}, {high:.3f}]", f"{p_drqn:.2f}",
         "-" if forward is None else f"{100 * forward:.0f}%",
         spread,
         span(covered, 100, 0) + ("%" if covered else ""),
