@@ -70,6 +70,7 @@ def test_acceptance_scorecard_reads_each_criterion(tmp_path: Path, capsys: pytes
         moving=dict(policy="AGDQNPolicy", hyperparams=dict(policy_kwargs=kwargs)),
         fixed=dict(policy="AGDQNPolicy", hyperparams=dict(policy_kwargs={**kwargs, "glimpse_kwargs": {
             "use_emission": False}})),
+        few=dict(policy="AGDQNPolicy", hyperparams=dict(policy_kwargs=kwargs)),
         baseline=dict(policy="DRQNPolicy", hyperparams={})))
     (tmp_path / "remedies").mkdir()
     (tmp_path / "remedies/summary.json").write_text(json.dumps(summary))
@@ -79,6 +80,9 @@ def test_acceptance_scorecard_reads_each_criterion(tmp_path: Path, capsys: pytes
     spread = [dict(widest_spread_px=w, covers_obstacle_ahead=c) for w, c in ((8, 0.9), (9, 0.8), (10, 0.95))]
     _failures(tmp_path / "remedies/moving_failures", "moving", [5, 5, 5], spread)
     _failures(tmp_path / "remedies/fixed_failures", "fixed", [20, 20, 20], spread[:2])
+    for seed in range(2):  # as good as `moving` in every run, but 2 seeds
+        _curve(tmp_path / f"remedies/runs/few/seed_{seed}", 0.95)
+    _failures(tmp_path / "remedies/few_failures", "few", [5, 5], spread[:2])
     acceptance = runpy.run_path(str(ROOT / "docs/results/acceptance.py"))
     acceptance["main"](tmp_path)
     out = capsys.readouterr().out
@@ -86,7 +90,8 @@ def test_acceptance_scorecard_reads_each_criterion(tmp_path: Path, capsys: pytes
     assert "Reference: DRQN (zoo config, orthogonal init), 4 seeds, final success 0.900" in out
     assert "forward into an obstacle 10% over 4 runs" in out
     rows = {line.split(" | ")[0][2:]: line.split(" | ") for line in out.splitlines() if line.startswith("| remedies/")}
-    assert set(rows) == {"remedies/moving", "remedies/fixed"}  # the baseline policy is not an AG-DQN entry
+    assert set(rows) == {"remedies/moving", "remedies/fixed", "remedies/few"}  # the baseline is not an AG-DQN entry
+    assert rows["remedies/few"][4] == "1.00" and rows["remedies/few"][8] == ".... |"  # under 3 seeds: nothing met
     moving, fixed = rows["remedies/moving"], rows["remedies/fixed"]
     # P(> DRQN): 8 of the 12 seed pairs (0.95 > 0.9; 0.85 < 0.9).
     assert moving[4] == "0.67" and moving[5] == "5%" and moving[6] == "8.0-10.0 (g/2 = 8)" and moving[7] == "80-95%"
