@@ -29,7 +29,7 @@ ENV_ID = "UAVObstacleAvoidanceSmall-v0"
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--key", default="agdqn", choices=["agdqn", "darqn", "drqn", "ddqn"])
-    parser.add_argument("--policy-set", nargs="*", default=[], metavar="KEY:VALUE",
+    parser.add_argument("--policy-set", nargs="+", action="extend", default=[], metavar="KEY:VALUE",
                         help="policy_kwargs set on top of the entry's (YAML values, as the experiments' --policy-set)")
     parser.add_argument("--repeats", type=int, default=15, help="timed training steps (the median is printed)")
     parser.add_argument("--warmup", type=int, default=3, help="untimed training steps first")

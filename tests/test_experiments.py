@@ -15,7 +15,7 @@ pytest.importorskip("uav_env")
 
 from sb3_agdqn.common.callbacks import EPISODE_OUTCOMES
 from sb3_agdqn.experiments import build_specs, glimpse_settings, iqm, run_one, run_study, stratified_bootstrap_ci
-from sb3_agdqn.experiments.__main__ import main
+from sb3_agdqn.experiments.__main__ import build_parser, main
 from sb3_agdqn.experiments.failures import study_failures
 from sb3_agdqn.experiments.report import ReportError, load_runs, study_env
 from sb3_agdqn.experiments.runs import RunSpecMismatch, atomic_write, read_curve
@@ -706,3 +706,15 @@ def test_curve_agreement_says_where_two_curves_part():
     assert rows[2]["sb3"]["mean"] == pytest.approx(0.9)
     with pytest.raises(ReportError, match="exactly two"):
         curve_agreement({"a": groups["ours"]})
+
+
+def test_repeated_override_flags_add_up() -> None:
+    # A second --set used to replace the first silently: the runs trained without the first override.
+    parser = build_parser()
+    args = parser.parse_args(["compare", "--set", "learning_rate:0.001", "--set", "agdqn.batch_size:8", "gamma:0.9"])
+    assert args.set == ["learning_rate:0.001", "agdqn.batch_size:8", "gamma:0.9"]
+    assert parser.parse_args(["compare"]).set == []  # nothing carried over into the next parse
+    args = parser.parse_args(["ceiling", "--env-set", "n_obstacles:4", "--env-set", "fov:120",
+                              "--policy-set", "n_glimpses:8", "--policy-set", "glimpse_size:9"])
+    assert args.env_set == ["n_obstacles:4", "fov:120"]
+    assert args.policy_set == ["n_glimpses:8", "glimpse_size:9"]

@@ -102,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
                          help="env steps between checkpoints (default: about a quarter of the budget)")
     compare.add_argument("--image-size", type=_positive, help="image side (glimpses rescale, keeping the coverage)")
     compare.add_argument("--env", default=DEFAULT_ENV_ID, help="env id (and zoo YAML entry)")
-    compare.add_argument("--set", nargs="+", default=[], metavar="[ALGO.]KEY:VALUE",
+    compare.add_argument("--set", nargs="+", action="extend", default=[], metavar="[ALGO.]KEY:VALUE",
                          help="hyperparameter overrides (YAML values), for all algorithms having KEY or one "
                               "(KEY=VALUE: deprecated)")
     _add_backend_options(compare)
@@ -136,10 +136,10 @@ def build_parser() -> argparse.ArgumentParser:
     ceiling.add_argument("--encoders", nargs="+", default=list(ENCODERS), help=f"from {', '.join(ENCODERS)}")
     ceiling.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ceiling.add_argument("--env", default=DEFAULT_ENV_ID, help="env id (and zoo YAML entry)")
-    ceiling.add_argument("--env-set", nargs="+", default=[], metavar="KEY:VALUE",
+    ceiling.add_argument("--env-set", nargs="+", action="extend", default=[], metavar="KEY:VALUE",
                          help="env keyword arguments on top of the zoo entry's (YAML values): the task variant "
                               "(KEY=VALUE: deprecated)")
-    ceiling.add_argument("--policy-set", nargs="+", default=[], metavar="KEY:VALUE",
+    ceiling.add_argument("--policy-set", nargs="+", action="extend", default=[], metavar="KEY:VALUE",
                          help="policy keyword arguments on top of the zoo entry's (YAML values)")
     ceiling.add_argument("--iterations", type=_positive, default=6, help="DAgger iterations")
     ceiling.add_argument("--layouts", type=_positive, default=250, help="train layouts flown per iteration")
