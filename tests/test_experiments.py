@@ -718,3 +718,16 @@ def test_repeated_override_flags_add_up() -> None:
                               "--policy-set", "n_glimpses:8", "--policy-set", "glimpse_size:9"])
     assert args.env_set == ["n_obstacles:4", "fov:120"]
     assert args.policy_set == ["n_glimpses:8", "glimpse_size:9"]
+
+
+@pytest.mark.parametrize("argv", [["compare", "--seeds", "0", "--seeds", "1"], ["compare", "--algos", "drqn", "--algos",
+                                  "agdqn"], ["report", "--thresholds", "0.6", "--thresholds", "0.9"],
+                                  ["ceiling", "--encoders", "drqn", "--encoders", "agdqn"]])
+def test_list_options_given_twice_are_refused(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    # A second --seeds used to replace the first: `--seeds 0 --seeds 1` ran seed 1 alone.
+    with pytest.raises(SystemExit) as error:
+        build_parser().parse_args(argv)
+    assert error.value.code == 2
+    assert f"{argv[1]} given twice: list all its values after one {argv[1]}" in capsys.readouterr().err
+    once = build_parser().parse_args([argv[0], argv[1], argv[2], argv[4]])  # once, with all values: fine
+    assert [str(v) for v in getattr(once, argv[1][2:])] == [argv[2], argv[4]]

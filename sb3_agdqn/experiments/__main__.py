@@ -77,6 +77,18 @@ def _study(text: str) -> str:
     return text
 
 
+class ListOnce(argparse.Action):
+    """A list option (``--seeds 0 1 2``) that may be given once: a second ``--seeds`` would replace the first."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        given = namespace.__dict__.setdefault("_lists_given", set())
+        if self.dest in given:
+            parser.error(f"{option_string} given twice: list all its values after one {option_string}")
+        given.add(self.dest)
+        setattr(namespace, self.dest, values)
+
+
 class StrictParser(argparse.ArgumentParser):
     """argparse without prefix matching (``--eval`` is not ``--eval-freq``), for the subcommands too."""
 
@@ -93,8 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     compare = commands.add_parser("compare", help="train the runs of a study (resumable)")
     compare.add_argument("--study", type=_study, default="comparison", help=f"one of {', '.join(STUDIES)}")
-    compare.add_argument("--algos", nargs="+", help="subset of the study's algorithms (see `list`)")
-    compare.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    compare.add_argument("--algos", nargs="+", action=ListOnce, help="subset of the study's algorithms (see `list`)")
+    compare.add_argument("--seeds", nargs="+", action=ListOnce, type=int, default=[0, 1, 2])
     compare.add_argument("--steps", type=_positive, help="step budget per run (default: the zoo config's n_timesteps)")
     compare.add_argument("--eval-freq", type=_positive, help="env steps between evaluations (default: budget / 20)")
     compare.add_argument("--eval-episodes", type=_positive, default=20, help="episodes per evaluation")
@@ -120,7 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--study", type=_study, default="comparison")
     report.add_argument("--out", type=Path, help="study folder (default docs/results/<study>)")
     report.add_argument("--runs", type=Path, help="runs folder (default <out>/runs)")
-    report.add_argument("--thresholds", nargs="+", type=float, default=list(DEFAULT_THRESHOLDS),
+    report.add_argument("--thresholds", nargs="+", action=ListOnce, type=float, default=list(DEFAULT_THRESHOLDS),
                         help="success rates of the steps/time-to-reach columns (default: %(default)s; always-forward "
                              "flies 52.5%% of the CPU-sized task's evaluation layouts)")
     report.add_argument("--anchors", type=Path, help="JSON {policy: {metric: value}} instead of computing them")
@@ -133,8 +145,9 @@ def build_parser() -> argparse.ArgumentParser:
     failures.add_argument("--episodes", type=_positive, default=100, help="fixed evaluation episodes per run")
 
     ceiling = commands.add_parser("ceiling", help="imitation (DAgger) of the layout solver: the task's ceiling")
-    ceiling.add_argument("--encoders", nargs="+", default=list(ENCODERS), help=f"from {', '.join(ENCODERS)}")
-    ceiling.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    ceiling.add_argument("--encoders", nargs="+", action=ListOnce, default=list(ENCODERS),
+                         help=f"from {', '.join(ENCODERS)}")
+    ceiling.add_argument("--seeds", nargs="+", action=ListOnce, type=int, default=[0, 1, 2])
     ceiling.add_argument("--env", default=DEFAULT_ENV_ID, help="env id (and zoo YAML entry)")
     ceiling.add_argument("--env-set", nargs="+", action="extend", default=[], metavar="KEY:VALUE",
                          help="env keyword arguments on top of the zoo entry's (YAML values): the task variant "
