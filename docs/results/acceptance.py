@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import rankdata
 
 RESULTS = Path(__file__).resolve().parent
 sys.path.insert(0, str(RESULTS.parents[1]))
@@ -167,14 +168,8 @@ def permutation_p(x: np.ndarray, y: np.ndarray, groups: np.ndarray, n: int = 500
 
 
 def ranks(values: np.ndarray) -> np.ndarray:
-    """Average ranks (ties share), for Spearman's correlation as Pearson's on ranks."""
-    order = values.argsort(kind="stable")
-    out = np.empty(len(values))
-    out[order] = np.arange(len(values), dtype=float)
-    for value in np.unique(values):
-        tied = values == value
-        out[tied] = out[tied].mean()
-    return out
+    """Average ranks from 0 (ties share), for Spearman's correlation as Pearson's on ranks."""
+    return rankdata(values) - 1.0
 
 
 def print_usage_against_flight(entries: list[Entry]) -> None:

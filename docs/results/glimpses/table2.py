@@ -29,6 +29,9 @@ sys.path.insert(0, str(ROOT))
 from sb3_agdqn.experiments.stats import probability_of_improvement  # noqa: E402
 from sb3_agdqn.experiments.studies import glimpse_settings  # noqa: E402
 
+sys.path.insert(0, str(ROOT / "docs" / "results"))
+from acceptance import span  # noqa: E402  (the scorecard's: the same runs' spans)
+
 
 def read_failures(study: Path) -> tuple[dict[str, dict], dict[str, dict]]:
     """Per run (``settingN/seed_K``) its episode outcomes and its glimpse usage, from every failures.json found."""
@@ -39,14 +42,6 @@ def read_failures(study: Path) -> tuple[dict[str, dict], dict[str, dict]]:
         outcomes.update(data.get("runs", {}))
         usage.update(data.get("glimpses", {}))
     return outcomes, usage
-
-
-def span(values: list[float], scale: float = 1.0, digits: int = 1) -> str:
-    """``low-high`` of the runs' values (one value alone; ``-`` without any)."""
-    if not values:
-        return "-"
-    low, high = scale * min(values), scale * max(values)
-    return f"{low:.{digits}f}" if low == high else f"{low:.{digits}f}-{high:.{digits}f}"
 
 
 def episode_columns(name: str, seeds: int, outcomes: dict[str, dict], usage: dict[str, dict]) -> list[str]:
