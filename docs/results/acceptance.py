@@ -69,16 +69,24 @@ def finals(runs: Path) -> dict[int, float]:
     return out
 
 
-def failures(folder: Path, entry: str, alias: str | None = None) -> tuple[dict[int, dict], dict[int, dict]]:
-    """Per seed the episode ends and glimpse usage of ``entry`` in any failures.json directly under ``folder``."""
-    outcomes: dict[int, dict] = {}
-    usage: dict[int, dict] = {}
-    prefix = f"{alias or entry}/seed_"
+def read_failures(folder: Path) -> tuple[dict[str, dict], dict[str, dict]]:
+    """Per run (``<entry>/seed_K``) the episode ends and the glimpse usage, from every failures.json in ``folder``
+    or one level down in a ``*failures*`` folder."""
+    outcomes: dict[str, dict] = {}
+    usage: dict[str, dict] = {}
     for path in sorted(folder.glob("failures.json")) + sorted(folder.glob("*failures*/failures.json")):
         data = json.loads(path.read_text())
-        for key, target in (("runs", outcomes), ("glimpses", usage)):
-            target.update({int(k[len(prefix):]): v for k, v in data.get(key, {}).items() if k.startswith(prefix)})
+        outcomes.update(data.get("runs", {}))
+        usage.update(data.get("glimpses", {}))
     return outcomes, usage
+
+
+def failures(folder: Path, entry: str, alias: str | None = None) -> tuple[dict[int, dict], dict[int, dict]]:
+    """Per seed the episode ends and glimpse usage of ``entry`` (named ``alias`` in the files) in ``folder``."""
+    prefix = f"{alias or entry}/seed_"
+    outcomes, usage = read_failures(folder)
+    return ({int(k[len(prefix):]): v for k, v in outcomes.items() if k.startswith(prefix)},
+            {int(k[len(prefix):]): v for k, v in usage.items() if k.startswith(prefix)})
 
 
 def study_entries(root: Path, study: str) -> list[Entry]:

@@ -30,18 +30,7 @@ from sb3_agdqn.experiments.stats import probability_of_improvement  # noqa: E402
 from sb3_agdqn.experiments.studies import glimpse_settings  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "docs" / "results"))
-from acceptance import span  # noqa: E402  (the scorecard's: the same runs' spans)
-
-
-def read_failures(study: Path) -> tuple[dict[str, dict], dict[str, dict]]:
-    """Per run (``settingN/seed_K``) its episode outcomes and its glimpse usage, from every failures.json found."""
-    outcomes: dict[str, dict] = {}
-    usage: dict[str, dict] = {}
-    for path in sorted(study.glob("failures.json")) + sorted(study.glob("*failures*/failures.json")):
-        data = json.loads(path.read_text())
-        outcomes.update(data.get("runs", {}))
-        usage.update(data.get("glimpses", {}))
-    return outcomes, usage
+from acceptance import read_failures, span  # noqa: E402  (the scorecard's: the same files and spans)
 
 
 def episode_columns(name: str, seeds: int, outcomes: dict[str, dict], usage: dict[str, dict]) -> list[str]:
