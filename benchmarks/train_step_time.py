@@ -1,6 +1,6 @@
 """
-Time of one training step, ``AGDQN.train(1, batch)``, for a zoo key's ``UAVObstacleAvoidanceSmall-v0`` entry at 64 px:
-the median over ``--repeats`` steps after a warm-up, on a buffer filled by ``--fill`` random-policy env steps.
+Time of one training step, ``AGDQN.train(1, batch)``, for a zoo key's ``UAVObstacleAvoidanceSmall-v0`` entry (64 px, or
+``--image-size``): the median over ``--repeats`` steps after a warm-up, on a buffer filled by ``--fill`` random-policy env steps.
 
 For an A/B of two checkouts, run it alternately from each (``PYTHONPATH=<checkout>``) and compare the medians:
 
@@ -8,7 +8,7 @@ For an A/B of two checkouts, run it alternately from each (``PYTHONPATH=<checkou
                        PYTHONPATH=. python benchmarks/train_step_time.py --key agdqn; done
 
 Options: ``--key`` (agdqn, darqn, drqn, ddqn), ``--policy-set KEY:VALUE`` (YAML values, e.g. ``paper:true``),
-``--repeats``, ``--warmup``, ``--fill``, ``--threads``, ``--seed``.
+``--repeats``, ``--warmup``, ``--fill``, ``--threads``, ``--seed``, ``--image-size`` (AG-DQN's glimpses rescale).
 """
 
 import argparse
@@ -21,7 +21,7 @@ import torch as th
 import uav_env  # noqa: F401  (registers the env ids)
 from sb3_agdqn import AGDQN
 from sb3_agdqn.experiments.overrides import split_key_value
-from sb3_agdqn.experiments.studies import ZOO_ONLY_KEYS, load_entry
+from sb3_agdqn.experiments.studies import ZOO_ONLY_KEYS, load_entry, scaled_glimpse_size
 
 ENV_ID = "UAVObstacleAvoidanceSmall-v0"
 
@@ -36,9 +36,13 @@ def main() -> None:
     parser.add_argument("--fill", type=int, default=400, help="env steps collected before training")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--image-size", type=int, default=64,
+                        help="image side; AG-DQN's glimpse side rescales with it, as the experiments' --image-size")
     args = parser.parse_args()
     if args.repeats < 1 or args.fill < 1:
         parser.error("--repeats and --fill must be >= 1")
+    if args.image_size < 8:
+        parser.error(f"--image-size must be >= 8, got {args.image_size}")
     th.set_num_threads(args.threads)
     entry = load_entry(args.key, ENV_ID)[0]
     policy_kwargs = dict(entry.get("policy_kwargs") or {})
@@ -48,9 +52,11 @@ def main() -> None:
         except ValueError as error:
             parser.error(str(error))
         policy_kwargs[key] = value
+    if "glimpse_size" in policy_kwargs:
+        policy_kwargs["glimpse_size"] = scaled_glimpse_size(int(policy_kwargs["glimpse_size"]), 64, args.image_size)
     kwargs = {k: v for k, v in entry.items() if k not in ZOO_ONLY_KEYS and k not in ("policy", "policy_kwargs")}
     kwargs.update(buffer_size=args.fill + 10, learning_starts=args.fill)
-    env = gym.make(ENV_ID, **(entry.get("env_kwargs") or {}))
+    env = gym.make(ENV_ID, **{**(entry.get("env_kwargs") or {}), "image_size": args.image_size})
     model = AGDQN(entry["policy"], env, policy_kwargs=policy_kwargs, seed=args.seed, device="cpu", **kwargs)
     model.learn(args.fill)  # random actions until learning_starts: fills the buffer, trains nothing
     for _ in range(args.warmup):
@@ -61,7 +67,7 @@ def main() -> None:
         model.train(1, model.batch_size)
         times.append(1000 * (time.perf_counter() - start))
     remedies = getattr(model.policy, "remedies", None)
-    print(f"{args.key} {entry['policy']} remedies={remedies} batch {model.batch_size}: "
+    print(f"{args.key} {entry['policy']} remedies={remedies} batch {model.batch_size}, {args.image_size} px: "
           f"train step median {statistics.median(times):.1f} ms (min {min(times):.1f}, {args.repeats} steps)")
 
 

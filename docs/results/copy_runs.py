@@ -17,7 +17,7 @@ from sb3_agdqn.experiments.runs import GITIGNORE
 from sb3_agdqn.experiments.studies import build_specs
 
 COPIED = ("curve.csv", "evaluations.npz", "final.json", "glimpses.csv", "init_q_net.json", "model.zip")
-IGNORED = ("study", "name", "label")  # what a copy is allowed to change
+IGNORED = ("study", "name", "label", "checkpoint_freq")  # what a copy may change (checkpoints leave training as is)
 
 
 def drop_default_init(policy_kwargs: dict) -> None:
@@ -39,9 +39,10 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=20_000)
     parser.add_argument("--eval-freq", type=int, default=4_000)
     parser.add_argument("--eval-episodes", type=int, default=40)
+    parser.add_argument("--image-size", type=int, help="as compare's --image-size (default: the config's)")
     args = parser.parse_args()
     specs = build_specs(args.study, algos=[args.entry], seeds=args.seeds, steps=args.steps,
-                        eval_freq=args.eval_freq, eval_episodes=args.eval_episodes)
+                        eval_freq=args.eval_freq, eval_episodes=args.eval_episodes, image_size=args.image_size)
     for spec in specs:
         source = args.source / f"seed_{spec.seed}"
         if not (source / "final.json").is_file():
