@@ -1,6 +1,7 @@
 """
-Time of one training step, ``AGDQN.train(1, batch)``, for a zoo key's ``UAVObstacleAvoidanceSmall-v0`` entry (64 px, or
-``--image-size``): the median over ``--repeats`` steps after a warm-up, on a buffer filled by ``--fill`` random-policy env steps.
+Time of one training step, ``AGDQN.train(1, batch)``, for a zoo key's ``UAVObstacleAvoidanceSmall-v0`` entry (64 px,
+or ``--image-size``): the median over ``--repeats`` steps after a warm-up, on a buffer filled by ``--fill``
+random-policy env steps.
 
 For an A/B of two checkouts, run it alternately from each (``PYTHONPATH=<checkout>``) and compare the medians:
 
