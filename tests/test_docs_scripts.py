@@ -122,3 +122,28 @@ def test_acceptance_usage_against_flight(capsys: pytest.CaptureFixture[str]) -> 
     assert float(spread[4].rstrip(" |")[7:-1]) > float(spread[3][7:-1])
     assert not any(line.startswith("| covers_obstacle_ahead") for line in lines)  # the same in every run: no order
     assert not any(line.startswith("| widest_spread_px") for line in lines)  # measured in none of the runs
+
+
+def test_resolution_table_counts_finished_runs_only(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    def run(folder: Path, success: float, steps: int = 20000) -> None:
+        folder.mkdir(parents=True)
+        rows = f"4000,720,0.5\n{steps},3600,{success}\n"
+        (folder / "curve.csv").write_text("timesteps,train_wall_s,success_rate\n" + rows)
+
+    for seed, success in enumerate([0.9, 0.8, 0.7]):
+        run(tmp_path / f"init/runs/drqn_ortho/seed_{seed}", success)
+        run(tmp_path / f"comparison_init/runs/agdqn/seed_{seed}", success - 0.05)
+    for key, per_seed in (("agdqn", [0.95, 0.85]), ("drqn", [0.9])):
+        for seed, success in enumerate(per_seed):
+            run(tmp_path / f"comparison_128/runs/{key}/seed_{seed}", success)
+    run(tmp_path / "comparison_128/runs/drqn/seed_1", 0.6, steps=8000)  # still running: listed, not counted
+    table = runpy.run_path(str(ROOT / "docs/results/resolution/table.py"))
+    table["main"](tmp_path)
+    rows = {tuple(line.split(" | ")[:2]): line for line in capsys.readouterr().out.splitlines() if " px | " in line}
+    # 64 px: AG-DQN 0.85 / 0.75 / 0.65 against DRQN 0.9 / 0.8 / 0.7: wins 3 of 9 pairs.
+    assert rows[("| 64 px", "AG-DQN (default network)")].endswith("| 0.85, 0.75, 0.65 | 0.33 | 1.0, 1.0, 1.0 | - |")
+    # 128 px: one of AG-DQN's two seeds beats DRQN's one finished seed; the unfinished seed is only listed.
+    assert "| 2 | 0.900 [" in rows[("| 128 px", "AG-DQN (default network)")]
+    assert "| 0.95, 0.85 | 0.50 |" in rows[("| 128 px", "AG-DQN (default network)")]
+    assert rows[("| 128 px", "DRQN")].endswith("| 1 | 0.900 [0.900, 0.900] | 0.9 |  | 1.0 | seed_1: 0.600 at 8000 |")
+    assert "| 0 | - | - | - | - | - |" in rows[("| 227 px", "AG-DQN (default network)")]

@@ -1,0 +1,84 @@
+"""
+AG-DQN against DRQN as the image grows: the CPU-sized task (4 obstacles, 120-degree camera, 20k steps, the zoo
+configs of both keys) at 64, 128 and 227 px. Only the image changes; AG-DQN keeps its 4 glimpses at 25% of the frame
+(16 / 32 / 57 px, ``compare --image-size``). Per image size and key: the final success over the finished seeds, the
+probability that an AG-DQN seed beats a DRQN seed, and the training time per run; unfinished runs are listed apart.
+
+64 px: DRQN's five zoo-config seeds (as docs/results/acceptance.py) and AG-DQN's three (docs/results/comparison_init).
+128 and 227 px: docs/results/comparison_128 and comparison_227 (``compare --study comparison --image-size N``).
+
+    python docs/results/resolution/table.py > docs/results/resolution/table.md
+"""
+
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(RESULTS))
+sys.path.insert(0, str(RESULTS.parents[1]))
+from acceptance import STEPS, drqn, finals  # noqa: E402  (the scorecard's DRQN reference and finals)
+
+from sb3_agdqn.experiments.stats import probability_of_improvement, stratified_bootstrap_ci  # noqa: E402
+
+SIZES = (64, 128, 227)
+KEYS = (("agdqn", "AG-DQN (default network)"), ("drqn", "DRQN"))
+
+
+def runs_folder(root: Path, size: int, key: str) -> Path:
+    return root / ("comparison_init" if size == 64 else f"comparison_{size}") / "runs" / key
+
+
+def last_rows(folder: Path) -> dict[str, dict[str, str]]:
+    """Per run folder name (``seed_K``) the last row of its ``curve.csv``."""
+    out = {}
+    for curve in sorted(folder.glob("seed_*/curve.csv")):
+        rows = list(csv.DictReader(curve.open()))
+        if rows:
+            out[curve.parent.name] = rows[-1]
+    return out
+
+
+def train_hours(folder: Path) -> list[float]:
+    """Training wall-clock per run that reached :data:`STEPS` (``train_wall_s`` of its last row), in hours."""
+    return [float(row["train_wall_s"]) / 3600 for row in last_rows(folder).values() if int(row["timesteps"]) >= STEPS]
+
+
+def unfinished(folder: Path) -> list[str]:
+    """``seed_K: <success> at <steps>`` of the runs short of :data:`STEPS`."""
+    return [f"{name}: {float(row['success_rate']):.3f} at {row['timesteps']}"
+            for name, row in last_rows(folder).items() if int(row["timesteps"]) < STEPS]
+
+
+def seed_finals(root: Path, size: int, key: str) -> dict[int, float]:
+    return drqn(root).finals if (size, key) == (64, "drqn") else finals(runs_folder(root, size, key))
+
+
+def main(root: Path = RESULTS) -> None:
+    print("| image | agent | seeds | success, mean [95% CI] | per seed | P(AG-DQN > DRQN) | train h per run"
+          " | unfinished |")
+    print("| --- | --- | ---: | --- | --- | ---: | --- | --- |")
+    for size in SIZES:
+        scores = {key: seed_finals(root, size, key) for key, _ in KEYS}
+        both = all(scores.values())
+        p = probability_of_improvement(list(scores["agdqn"].values()), list(scores["drqn"].values())) if both else None
+        for key, label in KEYS:
+            values = np.array([scores[key][seed] for seed in sorted(scores[key])])
+            if len(values):
+                low, high = stratified_bootstrap_ci(values)
+                success = f"{values.mean():.3f} [{low:.3f}, {high:.3f}]"
+            else:
+                success = "-"
+            folder = runs_folder(root, size, key)
+            hours = train_hours(folder)  # 64 px DRQN: its seeds 0-2 only
+            cells = [f"{size} px", label, str(len(values)), success, ", ".join(f"{v:g}" for v in values) or "-",
+                     "" if key == "drqn" else ("-" if p is None else f"{p:.2f}"),
+                     ", ".join(f"{h:.1f}" for h in hours) or "-", "; ".join(unfinished(folder)) or "-"]
+            print("| " + " | ".join(cells) + " |")
+    print("\nA result needs 3 or more finished seeds of both keys at a size; fewer are progress, not a result.")
+
+
+if __name__ == "__main__":
+    main()
