@@ -59,14 +59,20 @@ class Entry:
     usage: dict[int, dict] = field(default_factory=dict)
 
 
-def finals(runs: Path) -> dict[int, float]:
-    """Per seed the success rate of the last evaluation, for the runs that reached :data:`STEPS`."""
+def last_rows(runs: Path) -> dict[str, dict[str, str]]:
+    """Per run folder (``seed_K``) under ``runs`` the last row of its ``curve.csv``."""
     out = {}
     for curve in sorted(runs.glob("seed_*/curve.csv")):
         rows = list(csv.DictReader(curve.open()))
-        if rows and int(rows[-1]["timesteps"]) >= STEPS:
-            out[int(curve.parent.name.split("_")[1])] = float(rows[-1]["success_rate"])
+        if rows:
+            out[curve.parent.name] = rows[-1]
     return out
+
+
+def finals(runs: Path) -> dict[int, float]:
+    """Per seed the success rate of the last evaluation, for the runs that reached :data:`STEPS`."""
+    return {int(name.split("_")[1]): float(row["success_rate"])
+            for name, row in last_rows(runs).items() if int(row["timesteps"]) >= STEPS}
 
 
 def read_failures(folder: Path) -> tuple[dict[str, dict], dict[str, dict]]:

@@ -10,7 +10,6 @@ probability that an AG-DQN seed beats a DRQN seed, and the training time per run
     python docs/results/resolution/table.py > docs/results/resolution/table.md
 """
 
-import csv
 import sys
 from pathlib import Path
 
@@ -19,7 +18,7 @@ import numpy as np
 RESULTS = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(RESULTS))
 sys.path.insert(0, str(RESULTS.parents[1]))
-from acceptance import STEPS, drqn, finals  # noqa: E402  (the scorecard's DRQN reference and finals)
+from acceptance import STEPS, drqn, finals, last_rows  # noqa: E402  (the scorecard's readers)
 
 from sb3_agdqn.experiments.stats import probability_of_improvement, stratified_bootstrap_ci  # noqa: E402
 
@@ -29,16 +28,6 @@ KEYS = (("agdqn", "AG-DQN (default network)"), ("drqn", "DRQN"))
 
 def runs_folder(root: Path, size: int, key: str) -> Path:
     return root / ("comparison_init" if size == 64 else f"comparison_{size}") / "runs" / key
-
-
-def last_rows(folder: Path) -> dict[str, dict[str, str]]:
-    """Per run folder name (``seed_K``) the last row of its ``curve.csv``."""
-    out = {}
-    for curve in sorted(folder.glob("seed_*/curve.csv")):
-        rows = list(csv.DictReader(curve.open()))
-        if rows:
-            out[curve.parent.name] = rows[-1]
-    return out
 
 
 def train_hours(folder: Path) -> list[float]:
