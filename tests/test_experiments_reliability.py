@@ -138,18 +138,17 @@ def test_resume_restores_the_random_state_of_the_checkpoint(tmp_path):
 def test_checkpoints_leave_training_unchanged(tmp_path):
     """docs/results/copy_runs.py lets ``checkpoint_freq`` differ (a resume may change it too): checkpointing must not
     touch the random streams or the model, so runs checkpointed at other steps train to the same parameters."""
-    finals = []
+    params, curves = [], []
     for name, freq in (("often", 100), ("never", 10_000)):
         spec = build_specs("comparison", algos=["agdqn"], seeds=[0], steps=300, eval_freq=150, eval_episodes=2,
                            image_size=36, overrides=TINY, checkpoint_freq=freq)[0]
         run_one(spec, tmp_path / name, verbose=0)
         run_dir = tmp_path / name / spec.run_id
-        finals.append(algorithm_class(spec.algo_class).load(run_dir / "model.zip", device="cpu").policy.state_dict())
-        curve = (run_dir / "curve.csv").read_text().splitlines()
-        finals[-1]["curve"] = [",".join(row.split(",")[4:]) for row in curve]  # without the clocks
-    often, never = finals
+        params.append(algorithm_class(spec.algo_class).load(run_dir / "model.zip", device="cpu").policy.state_dict())
+        curves.append([",".join(row.split(",")[4:]) for row in (run_dir / "curve.csv").read_text().splitlines()])
+    often, never = params
+    assert curves[0] == curves[1]  # without the clocks
     assert often.keys() == never.keys()
-    assert often.pop("curve") == never.pop("curve")
     assert all(th.equal(often[key], never[key]) for key in often)
 
 
