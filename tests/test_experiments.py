@@ -487,6 +487,37 @@ def test_failures_write_into_a_new_folder_beside_the_runs(tiny_study, tmp_path):
     assert (out / "failures.json").is_file() and (out / "failures.md").is_file()
 
 
+def test_failures_outlive_the_models_through_each_runs_record(tiny_study, tmp_path):
+    from sb3_agdqn.experiments.failures import run_record_path
+
+    root = tmp_path / "study"
+    # A copy, so that the shared study keeps its models; without the records other tests' calls left there.
+    shutil.copytree(tiny_study[0] / "runs", root / "runs", ignore=shutil.ignore_patterns("failures_*.json"))
+    args = ["failures", "--study", "comparison", "--out", str(root), "--episodes", "3"]
+    assert main(args) == 0
+    first = json.loads((root / "failures.json").read_text())
+    records = sorted((root / "runs").glob("*/seed_*/failures_3.json"))
+    assert len(records) == len(first["runs"]) == 4
+    # With the model unchanged the record is reused, not recomputed: a doctored count shows through.
+    ddqn = run_record_path(root / "runs" / "ddqn" / "seed_0", 3)
+    record = json.loads(ddqn.read_text())
+    record["counts"] = {name: 0 for name in EPISODE_OUTCOMES} | {"time_out": 3}
+    ddqn.write_text(json.dumps(record))
+    assert main(args) == 0
+    assert json.loads((root / "failures.json").read_text())["runs"]["ddqn/seed_0"]["time_out"] == 3
+    # A record of another model (or an older format) is recomputed while the model is there.
+    ddqn.write_text(json.dumps({**record, "model_sha256": "0" * 64}))
+    assert main(args) == 0
+    assert json.loads((root / "failures.json").read_text())["runs"] == first["runs"]
+    # Without any model the records still give the same figures.
+    for model in (root / "runs").glob("*/seed_*/model.zip"):
+        model.unlink()
+    assert main(args) == 0
+    assert json.loads((root / "failures.json").read_text())["rows"] == first["rows"]
+    # Another episode count has no record: nothing is left to count.
+    assert main([*args[:-1], "2"]) == 2
+
+
 @pytest.mark.parametrize("use_emission, paper", [(False, True), (True, True), (False, False)],
                          ids=["paper_fixed", "paper_moving", "default_fixed"])
 def test_glimpse_usage_of_fixed_and_moving_glimpses(use_emission, paper):

@@ -62,6 +62,8 @@ def main() -> None:
         for name in COPIED:
             if (source / name).is_file():
                 shutil.copy2(source / name, target / name)
+        for record in source.glob("failures_*.json"):  # the run's own failures figures, kept when the model is not
+            shutil.copy2(record, target / record.name)
         (target / "spec.json").write_text(json.dumps(spec.to_json(), indent=2) + "\n")
         print(f"{spec.run_id}: copied from {source}")
 

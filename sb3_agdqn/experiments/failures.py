@@ -9,11 +9,16 @@ of time. The always-forward policy on the same episodes is the reference row.
 
     python -m sb3_agdqn.experiments failures --study comparison --out docs/results/comparison --episodes 100
 
-writes ``failures.json`` and ``failures.md`` beside the study's report. Models are not committed, so this runs
-where the study was trained. The command uses one torch thread: batch-1 inference gains nothing from more, and
-they spin against training runs on the same cores (over an hour instead of 92 s beside two of them).
+writes ``failures.json`` and ``failures.md`` beside the study's report. Models are not committed, so a run is
+evaluated where it was trained; its figures are also kept in its own folder, ``failures_<n>.json`` beside its
+``spec.json``, tied to its model by sha256. They are committed with the run, so a later call counts the run from
+that record once its model is gone (a wiped machine), and reuses it while the model is unchanged.
+
+The command uses one torch thread: batch-1 inference gains nothing from more, and they spin against training runs
+on the same cores (over an hour instead of 92 s beside two of them).
 """
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -23,9 +28,10 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_agdqn.agdqn.agdqn import AGDQN
 from sb3_agdqn.common.callbacks import EPISODE_OUTCOMES, AlwaysForwardPolicy, evaluate_episodes
+from sb3_agdqn.common.checkpoints import sha256_of
 from sb3_agdqn.common.glimpse_usage import glimpse_usage
 from sb3_agdqn.experiments.envs import make_eval_env
-from sb3_agdqn.experiments.report import ReportError, load_runs, study_env
+from sb3_agdqn.experiments.report import ReportError, Run, load_runs, study_env
 from sb3_agdqn.experiments.runs import algorithm_class, atomic_write_text, write_json
 
 OUTCOME_LABELS = {
@@ -51,6 +57,51 @@ def load_for_evaluation(algo_class: str, path: Path) -> BaseAlgorithm:
     elif issubclass(cls, OffPolicyAlgorithm):
         kwargs["buffer_size"] = 1
     return cls.load(path, device="cpu", **kwargs)
+
+
+# Bump when what a run's record holds changes: older records are then recomputed wherever their model still is.
+RECORD_FORMAT = 1
+
+
+def run_record_path(run_dir: Path, n_episodes: int) -> Path:
+    """Where a run keeps its own figures over ``n_episodes`` episodes."""
+    return Path(run_dir) / f"failures_{n_episodes}.json"
+
+
+def run_failures(run: Run, n_episodes: int) -> dict[str, Any] | None:
+    """
+    One finished run's episode ends and (AG-DQN only) glimpse usage over the first ``n_episodes`` episodes.
+
+    Evaluated from its ``model.zip`` unless its record (:func:`run_record_path`) was made from the same model file
+    in the current format; without the model, the record it left, whatever its format (its missing measures then
+    show as not measured). ``None`` for an unfinished run, or a finished one with neither.
+
+    :param run: the run
+    :param n_episodes: evaluation episodes
+    :return: ``{"format", "episodes", "model_sha256", "counts": {outcome: episodes}, "glimpses": usage or None}``
+    """
+    if run.final is None:
+        return None
+    model_path, record_path = run.path / "model.zip", run_record_path(run.path, n_episodes)
+    record = json.loads(record_path.read_text()) if record_path.is_file() else None
+    if not model_path.is_file():
+        return record
+    digest = sha256_of(model_path)
+    if record is not None and record.get("format") == RECORD_FORMAT and record.get("model_sha256") == digest:
+        return record
+    spec = run.spec
+    env = make_eval_env(spec["env_id"], spec["env_kwargs"], spec["eval_seed"], spec["frame_stack"])
+    model = load_for_evaluation(spec["algo_class"], model_path)
+    counts = outcome_counts(evaluate_episodes(model, env, n_episodes, deterministic=True)["outcomes"])
+    usage = None
+    if isinstance(model, AGDQN):
+        env.env_method("restart")
+        usage = glimpse_usage(model, env, n_episodes)
+    env.close()
+    record = {"format": RECORD_FORMAT, "episodes": n_episodes, "model_sha256": digest, "counts": counts,
+              "glimpses": usage}
+    write_json(record_path, record)
+    return record
 
 
 def outcome_counts(outcomes: np.ndarray) -> dict[str, int]:
@@ -80,26 +131,20 @@ def study_failures(out_dir: Path, n_episodes: int = 100, runs_root: Path | None 
     for runs in groups.values():
         shares = []
         for run in runs:
-            model_path = run.path / "model.zip"
-            if run.final is None or not model_path.is_file():
+            record = run_failures(run, n_episodes)
+            if record is None:
                 continue
-            spec = run.spec
-            env = make_eval_env(spec["env_id"], spec["env_kwargs"], spec["eval_seed"], spec["frame_stack"])
-            model = load_for_evaluation(spec["algo_class"], model_path)
-            counts = outcome_counts(evaluate_episodes(model, env, n_episodes, deterministic=True)["outcomes"])
-            if isinstance(model, AGDQN):
-                env.env_method("restart")
-                usage = glimpse_usage(model, env, n_episodes)
-                if usage is not None:
-                    glimpses[f"{spec['name']}/seed_{spec['seed']}"] = usage
-            env.close()
-            per_run[f"{spec['name']}/seed_{spec['seed']}"] = counts
+            run_id, counts = f"{run.spec['name']}/seed_{run.spec['seed']}", record["counts"]
+            if record["glimpses"] is not None:
+                glimpses[run_id] = record["glimpses"]
+            per_run[run_id] = counts
             shares.append([counts[name] / n_episodes for name in EPISODE_OUTCOMES])
         if shares:
             mean = np.mean(shares, axis=0)
             rows[runs[0].spec["label"]] = {"seeds": len(shares), **dict(zip(EPISODE_OUTCOMES, mean.tolist()))}
     if not per_run:
-        raise ReportError(f"no finished run with a model.zip under {out_dir}; models are kept where a study ran")
+        raise ReportError(f"no finished run with a model.zip or a {run_record_path(Path(), n_episodes).name} under "
+                          f"{out_dir}; models are kept where a study ran")
     env = make_eval_env(env_spec["env_id"], env_spec["env_kwargs"], env_spec["eval_seed"], 0)
     forward = outcome_counts(evaluate_episodes(AlwaysForwardPolicy(), env, n_episodes)["outcomes"])
     env.close()
