@@ -147,3 +147,39 @@ def test_resolution_table_counts_finished_runs_only(tmp_path: Path, capsys: pyte
     assert "| 0.95, 0.85 | 0.50 |" in rows[("| 128 px", "AG-DQN (default network)")]
     assert rows[("| 128 px", "DRQN")].endswith("| 1 | 0.900 [0.900, 0.900] | 0.9 |  | 1.0 | seed_1: 0.600 at 8000 |")
     assert "| 0 | - | - | - | - | - |" in rows[("| 227 px", "AG-DQN (default network)")]
+
+
+def _copy_runs(monkeypatch: pytest.MonkeyPatch, *args: str) -> None:
+    monkeypatch.setattr(sys, "argv", ["copy_runs.py", *args])
+    runpy.run_path(str(ROOT / "docs/results/copy_runs.py"), run_name="__main__")
+
+
+def test_copy_runs_checks_the_spec_and_copies_the_runs_records(tmp_path: Path,
+                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    from sb3_agdqn.experiments.studies import build_specs
+
+    spec = build_specs("comparison", algos=["drqn"], seeds=[1], steps=20_000, eval_freq=4_000, eval_episodes=40,
+                       image_size=128)[0].to_json()
+    source = tmp_path / "source" / "seed_1"
+    source.mkdir(parents=True)
+    files = {"curve.csv": "eval_step,timesteps\n0,0\n", "final.json": "{}\n", "failures_100.json": "{}\n",
+             "model.zip": "weights"}
+    for name, text in files.items():
+        (source / name).write_text(text)
+    # A run that differs only in what the copy may change (its checkpoint frequency, its study and name).
+    (source / "spec.json").write_text(json.dumps({**spec, "checkpoint_freq": 1234, "study": "other", "name": "x"}))
+    args = ["--study", "comparison", "--entry", "drqn", "--image-size", "128", "--source", str(tmp_path / "source"),
+            "--out", str(tmp_path / "study"), "--seeds", "1"]
+    _copy_runs(monkeypatch, *args)
+    target = tmp_path / "study" / "runs" / "drqn" / "seed_1"
+    assert {name: (target / name).read_text() for name in files} == files
+    assert json.loads((target / "spec.json").read_text()) == spec
+    assert "model.zip" in (tmp_path / "study" / "runs" / ".gitignore").read_text()
+    # Trained at another size: refused, naming what differs.
+    (source / "spec.json").write_text(json.dumps({**spec, "env_kwargs": {**spec["env_kwargs"], "image_size": 64}}))
+    with pytest.raises(SystemExit, match=r"differs from comparison/drqn's in \['env_kwargs'\]"):
+        _copy_runs(monkeypatch, *args)
+    # Unfinished: refused.
+    (source / "final.json").unlink()
+    with pytest.raises(SystemExit, match="holds no finished run"):
+        _copy_runs(monkeypatch, *args)
