@@ -22,7 +22,7 @@ import torch as th
 import uav_env  # noqa: F401  (registers the env ids)
 from sb3_agdqn import AGDQN
 from sb3_agdqn.experiments.overrides import split_key_value
-from sb3_agdqn.experiments.studies import ZOO_ONLY_KEYS, load_entry, scaled_glimpse_size
+from sb3_agdqn.experiments.studies import ZOO_ONLY_KEYS, image_size_of, load_entry, scaled_glimpse_size
 
 ENV_ID = "UAVObstacleAvoidanceSmall-v0"
 
@@ -53,11 +53,14 @@ def main() -> None:
         except ValueError as error:
             parser.error(str(error))
         policy_kwargs[key] = value
+    env_kwargs = dict(entry.get("env_kwargs") or {})
+    base_size = image_size_of(ENV_ID, env_kwargs) or args.image_size  # the size the config's glimpses were set for
     if "glimpse_size" in policy_kwargs:
-        policy_kwargs["glimpse_size"] = scaled_glimpse_size(int(policy_kwargs["glimpse_size"]), 64, args.image_size)
+        policy_kwargs["glimpse_size"] = scaled_glimpse_size(int(policy_kwargs["glimpse_size"]), base_size,
+                                                            args.image_size)
     kwargs = {k: v for k, v in entry.items() if k not in ZOO_ONLY_KEYS and k not in ("policy", "policy_kwargs")}
     kwargs.update(buffer_size=args.fill + 10, learning_starts=args.fill)
-    env = gym.make(ENV_ID, **{**(entry.get("env_kwargs") or {}), "image_size": args.image_size})
+    env = gym.make(ENV_ID, **{**env_kwargs, "image_size": args.image_size})
     model = AGDQN(entry["policy"], env, policy_kwargs=policy_kwargs, seed=args.seed, device="cpu", **kwargs)
     model.learn(args.fill)  # random actions until learning_starts: fills the buffer, trains nothing
     for _ in range(args.warmup):

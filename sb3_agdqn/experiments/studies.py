@@ -547,7 +547,9 @@ def _merge(config: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _default_image_size(env_id: str, env_kwargs: dict[str, Any]) -> int | None:
+def image_size_of(env_id: str, env_kwargs: dict[str, Any]) -> int | None:
+    """The image side ``env_id`` is built with under ``env_kwargs`` (its registered default if they do not set one;
+    ``None`` for an env without one)."""
     if "image_size" in env_kwargs:
         return int(env_kwargs["image_size"])
     import_env_packages()
@@ -695,10 +697,10 @@ def _resolve(
     config, source = load_entry(entry.config_key, env_id, config_dir)
     config.setdefault("policy", _default_policy(entry))
     env_kwargs = dict(config.pop("env_kwargs", None) or {})
-    base_size = _default_image_size(env_id, env_kwargs)
+    base_size = image_size_of(env_id, env_kwargs)
     if image_size is not None:
         env_kwargs["image_size"] = int(image_size)
-    size = _default_image_size(env_id, env_kwargs)
+    size = image_size_of(env_id, env_kwargs)
     policy_kwargs = dict(config.get("policy_kwargs") or {})
     if entry.glimpses is not None:
         if size is None:
@@ -777,7 +779,7 @@ def describe(study: str, image_size: int | None = None, env_id: str = DEFAULT_EN
         extra = ""
         kwargs = spec.hyperparams.get("policy_kwargs") or {}
         if "n_glimpses" in kwargs:
-            size = _default_image_size(spec.env_id, spec.env_kwargs) or 1
+            size = image_size_of(spec.env_id, spec.env_kwargs) or 1
             cover = kwargs["n_glimpses"] * kwargs["glimpse_size"] ** 2 / max(1, size) ** 2
             extra = f", {kwargs['n_glimpses']} glimpses of {kwargs['glimpse_size']}px = {100 * cover:.1f}% coverage"
         lines.append(f"  {spec.name:<9} {spec.label:<28} {spec.algo_class}({spec.policy!r}), "
