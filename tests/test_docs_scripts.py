@@ -137,15 +137,24 @@ def test_resolution_table_counts_finished_runs_only(tmp_path: Path, capsys: pyte
         for seed, success in enumerate(per_seed):
             run(tmp_path / f"comparison_128/runs/{key}/seed_{seed}", success)
     run(tmp_path / "comparison_128/runs/drqn/seed_1", 0.6, steps=8000)  # still running: listed, not counted
+    ends = dict(success=70, forward_into_obstacle=20, sideways_into_obstacle=5, into_wall=5, time_out=0)
+    for seed, success in enumerate([80, 60]):  # AG-DQN's two 128 px runs: 140 of 200 succeed, 60 fly into one ahead
+        record = dict(counts={**ends, "success": success, "forward_into_obstacle": 100 - success - 10})
+        (tmp_path / f"comparison_128/runs/agdqn/seed_{seed}/failures_100.json").write_text(json.dumps(record))
+    (tmp_path / "remedies/saliency_centre_failures").mkdir(parents=True)  # where the 64 px runs' figures are
+    (tmp_path / "remedies/saliency_centre_failures/failures.json").write_text(
+        json.dumps(dict(runs={"saliency_centre/seed_0": ends, "other/seed_0": {**ends, "success": 0}})))
     table = runpy.run_path(str(ROOT / "docs/results/resolution/table.py"))
     table["main"](tmp_path)
     rows = {tuple(line.split(" | ")[:2]): line for line in capsys.readouterr().out.splitlines() if " px | " in line}
     # 64 px: AG-DQN 0.85 / 0.75 / 0.65 against DRQN 0.9 / 0.8 / 0.7: wins 3 of 9 pairs.
-    assert rows[("| 64 px", "AG-DQN (default network)")].endswith("| 0.85, 0.75, 0.65 | 0.33 | 1.0, 1.0, 1.0 | - |")
+    assert rows[("| 64 px", "AG-DQN (default network)")].endswith(
+        "| 0.85, 0.75, 0.65 | 0.33 | 70% / 20% (1) | 1.0, 1.0, 1.0 | - |")
     # 128 px: one of AG-DQN's two seeds beats DRQN's one finished seed; the unfinished seed is only listed.
     assert "| 2 | 0.900 [" in rows[("| 128 px", "AG-DQN (default network)")]
-    assert "| 0.95, 0.85 | 0.50 |" in rows[("| 128 px", "AG-DQN (default network)")]
-    assert rows[("| 128 px", "DRQN")].endswith("| 1 | 0.900 [0.900, 0.900] | 0.9 |  | 1.0 | seed_1: 0.600 at 8000 |")
+    assert "| 0.95, 0.85 | 0.50 | 70% / 20% (2) |" in rows[("| 128 px", "AG-DQN (default network)")]
+    assert rows[("| 128 px", "DRQN")].endswith(
+        "| 1 | 0.900 [0.900, 0.900] | 0.9 |  | - | 1.0 | seed_1: 0.600 at 8000 |")
     assert "| 0 | - | - | - | - | - |" in rows[("| 227 px", "AG-DQN (default network)")]
 
 

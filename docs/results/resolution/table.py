@@ -2,14 +2,18 @@
 AG-DQN against DRQN as the image grows: the CPU-sized task (4 obstacles, 120-degree camera, 20k steps, the zoo
 configs of both keys) at 64, 128 and 227 px. Only the image changes; AG-DQN keeps its 4 glimpses at 25% of the frame
 (16 / 32 / 57 px, ``compare --image-size``). Per image size and key: the final success over the finished seeds, the
-probability that an AG-DQN seed beats a DRQN seed, and the training time per run; unfinished runs are listed apart.
+probability that an AG-DQN seed beats a DRQN seed, success and flying forward into an obstacle over the 100-episode
+``failures`` runs (pooled), and the training time per run; unfinished runs are listed apart.
 
-64 px: DRQN's five zoo-config seeds (as docs/results/acceptance.py) and AG-DQN's three (docs/results/comparison_init).
-128 and 227 px: docs/results/comparison_128 and comparison_227 (``compare --study comparison --image-size N``).
+64 px: DRQN's five zoo-config seeds (as docs/results/acceptance.py) and AG-DQN's three (docs/results/comparison_init,
+whose 100-episode figures are those of the same runs in docs/results/remedies, entry ``saliency_centre``).
+128 and 227 px: docs/results/comparison_128 and comparison_227 (``compare --study comparison --image-size N``), with
+each run's own ``failures_100.json`` record.
 
     python docs/results/resolution/table.py > docs/results/resolution/table.md
 """
 
+import json
 import sys
 from pathlib import Path
 
@@ -18,7 +22,7 @@ import numpy as np
 RESULTS = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(RESULTS))
 sys.path.insert(0, str(RESULTS.parents[1]))
-from acceptance import STEPS, drqn, finals, last_rows  # noqa: E402  (the scorecard's readers)
+from acceptance import STEPS, drqn, failures, finals, last_rows  # noqa: E402  (the scorecard's readers)
 
 from sb3_agdqn.experiments.stats import probability_of_improvement, stratified_bootstrap_ci  # noqa: E402
 
@@ -45,10 +49,28 @@ def seed_finals(root: Path, size: int, key: str) -> dict[int, float]:
     return drqn(root).finals if (size, key) == (64, "drqn") else finals(runs_folder(root, size, key))
 
 
+def seed_outcomes(root: Path, size: int, key: str) -> dict[int, dict[str, int]]:
+    """Episode ends per seed over the 100 ``failures`` episodes."""
+    if size == 64:
+        return drqn(root).outcomes if key == "drqn" else failures(root / "remedies", "saliency_centre")[0]
+    records = sorted(runs_folder(root, size, key).glob("seed_*/failures_100.json"))
+    return {int(path.parent.name.removeprefix("seed_")): json.loads(path.read_text())["counts"] for path in records}
+
+
+def flight(outcomes: dict[int, dict[str, int]]) -> str:
+    """``success / forward into an obstacle (runs)``, pooled over the runs."""
+    total = sum(sum(run.values()) for run in outcomes.values())
+    if not total:
+        return "-"
+    success, forward = (sum(run[name] for run in outcomes.values()) / total
+                        for name in ("success", "forward_into_obstacle"))
+    return f"{success:.0%} / {forward:.0%} ({len(outcomes)})"
+
+
 def main(root: Path = RESULTS) -> None:
-    print("| image | agent | seeds | success, mean [95% CI] | per seed | P(AG-DQN > DRQN) | train h per run"
-          " | unfinished |")
-    print("| --- | --- | ---: | --- | --- | ---: | --- | --- |")
+    print("| image | agent | seeds | success, mean [95% CI] | per seed | P(AG-DQN > DRQN) | 100 episodes: success /"
+          " forward into an obstacle (runs) | train h per run | unfinished |")
+    print("| --- | --- | ---: | --- | --- | ---: | --- | --- | --- |")
     for size in SIZES:
         scores = {key: seed_finals(root, size, key) for key, _ in KEYS}
         both = all(scores.values())
@@ -64,6 +86,7 @@ def main(root: Path = RESULTS) -> None:
             hours = train_hours(folder)  # 64 px DRQN: its seeds 0-2 only
             cells = [f"{size} px", label, str(len(values)), success, ", ".join(f"{v:g}" for v in values) or "-",
                      "" if key == "drqn" else ("-" if p is None else f"{p:.2f}"),
+                     flight(seed_outcomes(root, size, key)),
                      ", ".join(f"{h:.1f}" for h in hours) or "-", "; ".join(unfinished(folder)) or "-"]
             print("| " + " | ".join(cells) + " |")
     print("\nA result needs 3 or more finished seeds of both keys at a size; fewer are progress, not a result.")
