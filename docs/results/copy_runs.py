@@ -13,6 +13,7 @@ import json
 import shutil
 from pathlib import Path
 
+from sb3_agdqn.experiments.failures import RECORD_NAME
 from sb3_agdqn.experiments.runs import GITIGNORE
 from sb3_agdqn.experiments.studies import build_specs
 
@@ -62,7 +63,7 @@ def main() -> None:
         for name in COPIED:
             if (source / name).is_file():
                 shutil.copy2(source / name, target / name)
-        for record in source.glob("failures_*.json"):  # the run's own failures figures, kept when the model is not
+        for record in source.glob(RECORD_NAME.format("*")):  # the run's failures figures, kept when the model is not
             shutil.copy2(record, target / record.name)
         (target / "spec.json").write_text(json.dumps(spec.to_json(), indent=2) + "\n")
         print(f"{spec.run_id}: copied from {source}")

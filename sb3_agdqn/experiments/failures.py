@@ -61,11 +61,12 @@ def load_for_evaluation(algo_class: str, path: Path) -> BaseAlgorithm:
 
 # Bump when what a run's record holds changes: older records are then recomputed wherever their model still is.
 RECORD_FORMAT = 1
+RECORD_NAME = "failures_{}.json"  # of the episode count
 
 
 def run_record_path(run_dir: Path, n_episodes: int) -> Path:
     """Where a run keeps its own figures over ``n_episodes`` episodes."""
-    return Path(run_dir) / f"failures_{n_episodes}.json"
+    return Path(run_dir) / RECORD_NAME.format(n_episodes)
 
 
 def run_failures(run: Run, n_episodes: int) -> dict[str, Any] | None:
@@ -143,8 +144,8 @@ def study_failures(out_dir: Path, n_episodes: int = 100, runs_root: Path | None 
             mean = np.mean(shares, axis=0)
             rows[runs[0].spec["label"]] = {"seeds": len(shares), **dict(zip(EPISODE_OUTCOMES, mean.tolist()))}
     if not per_run:
-        raise ReportError(f"no finished run with a model.zip or a {run_record_path(Path(), n_episodes).name} under "
-                          f"{out_dir}; models are kept where a study ran")
+        raise ReportError(f"no finished run with a model.zip or a {RECORD_NAME.format(n_episodes)} under {out_dir}; "
+                          "models are kept where a study ran")
     env = make_eval_env(env_spec["env_id"], env_spec["env_kwargs"], env_spec["eval_seed"], 0)
     forward = outcome_counts(evaluate_episodes(AlwaysForwardPolicy(), env, n_episodes)["outcomes"])
     env.close()

@@ -24,6 +24,7 @@ sys.path.insert(0, str(RESULTS))
 sys.path.insert(0, str(RESULTS.parents[1]))
 from acceptance import STEPS, drqn, failures, finals, last_rows  # noqa: E402  (the scorecard's readers)
 
+from sb3_agdqn.experiments.failures import RECORD_NAME  # noqa: E402
 from sb3_agdqn.experiments.stats import probability_of_improvement, stratified_bootstrap_ci  # noqa: E402
 
 SIZES = (64, 128, 227)
@@ -53,7 +54,7 @@ def seed_outcomes(root: Path, size: int, key: str) -> dict[int, dict[str, int]]:
     """Episode ends per seed over the 100 ``failures`` episodes."""
     if size == 64:
         return drqn(root).outcomes if key == "drqn" else failures(root / "remedies", "saliency_centre")[0]
-    records = sorted(runs_folder(root, size, key).glob("seed_*/failures_100.json"))
+    records = sorted(runs_folder(root, size, key).glob("seed_*/" + RECORD_NAME.format(100)))
     return {int(path.parent.name.removeprefix("seed_")): json.loads(path.read_text())["counts"] for path in records}
 
 
