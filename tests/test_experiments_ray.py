@@ -12,12 +12,14 @@ import time
 
 import numpy as np
 import pytest
+import torch as th
 
 pytest.importorskip("uav_env")
 
 from sb3_agdqn.experiments import build_specs, run_one, run_study
 from sb3_agdqn.experiments.__main__ import main
 from sb3_agdqn.experiments.ceiling import CeilingSpec, run_ceilings
+from sb3_agdqn.experiments.executors import BackendError
 from sb3_agdqn.experiments.locks import (
     LOCK_FILE,
     Heartbeat,
@@ -163,10 +165,32 @@ def test_backend_bad_input_gives_clear_errors(tmp_path, capsys, monkeypatch):
     assert main(compare(tmp_path, "--workers", str(cores + 1))) == 2
     assert f"--workers must be in [1, {cores}] (CPU cores of this machine; more with --backend ray" in (
         capsys.readouterr().err)
+    with pytest.raises(SystemExit):
+        main(compare(tmp_path, "--threads", "0"))
+    assert "argument --threads: must be >= 1, got 0" in capsys.readouterr().err
+    assert main(compare(tmp_path, "--threads", str(cores + 1))) == 2
+    assert (f"--workers 1 x --threads {cores + 1} = {cores + 1} threads is more than the {cores} CPU cores of this "
+            f"machine: lower --threads to at most {cores}") in capsys.readouterr().err
+    with pytest.raises(ValueError, match=r"--threads must be a whole number >= 1 \(torch threads per run\), got 1.5"):
+        run_study(tiny_specs(), tmp_path / "runs", threads=1.5)
     monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
     assert main(compare(tmp_path, "--backend", "ray")) == 2
     assert 'needs Ray, which is not installed' in (err := capsys.readouterr().err) and 'pip install -e ".[ray]"' in err
     assert not (tmp_path / "runs" / "ddqn").exists()  # nothing ran
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="needs 2 CPU cores")
+def test_a_run_trains_on_the_threads_asked_for_and_records_them(tmp_path):
+    before = th.get_num_threads()
+    try:
+        [result] = run_study(tiny_specs(seeds=(0,)), tmp_path / "runs", verbose=0, threads=2)
+        assert result["status"] == "finished"
+        final = json.loads((tmp_path / "runs" / "ddqn" / "seed_0" / "final.json").read_text())
+        assert final["torch_threads"] == 2
+        run_study(tiny_specs(seeds=(1,)), tmp_path / "runs", verbose=0)  # the default: one thread per run
+        assert json.loads((tmp_path / "runs" / "ddqn" / "seed_1" / "final.json").read_text())["torch_threads"] == 1
+    finally:
+        th.set_num_threads(before)  # workers=1 trains in this process
 
 
 def test_an_unreachable_or_malformed_address_is_a_clear_error(tmp_path, capsys):
@@ -253,6 +277,16 @@ def test_a_ray_study_killed_mid_run_resumes_without_loss(tmp_path, ray_address):
     models = [AGDQN.load(d / "model.zip", device="cpu") for d in (killed, tmp_path / "reference" / specs[0].run_id)]
     for name in ("num_timesteps", "_n_updates", "_n_calls"):
         assert getattr(models[0], name) == getattr(models[1], name), name
+
+
+def test_ray_tasks_reserve_the_threads_of_a_run(tmp_path, ray_address):
+    [result] = run_study(tiny_specs(seeds=(0,)), tmp_path / "runs", verbose=0, backend="ray", threads=2)
+    assert result["status"] == "finished"
+    assert json.loads((tmp_path / "runs" / "ddqn" / "seed_0" / "final.json").read_text())["torch_threads"] == 2
+    with pytest.raises(BackendError, match=r"--threads 3: no node of the Ray cluster has that many CPUs \(the "
+                                           r"largest has 2\); lower --threads to at most 2"):
+        run_study(tiny_specs(seeds=(1,)), tmp_path / "runs", verbose=0, backend="ray", threads=3)
+    assert not (tmp_path / "runs" / "ddqn" / "seed_1").exists()
 
 
 def test_ceiling_runs_as_ray_tasks(tmp_path, ray_address):

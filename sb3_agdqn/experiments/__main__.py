@@ -4,7 +4,7 @@ Command line of the experiments::
     python -m sb3_agdqn.experiments list    [--study comparison] [--image-size 48]
     python -m sb3_agdqn.experiments compare --study comparison --seeds 0 1 2 --workers 2 [--algos agdqn ddqn]
                                             [--device cpu|cuda|cuda:N|auto] [--backend local|ray]
-                                            [--address auto|HOST:PORT] [--lock-timeout 600]
+                                            [--address auto|HOST:PORT] [--lock-timeout 600] [--threads 1]
                                             [--steps 50000] [--eval-freq 2500] [--eval-episodes 20]
                                             [--image-size 64] [--set learning_starts:2000] [--out DIR]
     python -m sb3_agdqn.experiments report  --study comparison [--out DIR] [--thresholds 0.6 0.8]
@@ -121,6 +121,9 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--lock-timeout", type=_positive_float, default=LOCK_TIMEOUT_S, metavar="SECONDS",
                          help="a run's lock held by another host is taken over once not refreshed for this long "
                               f"(default {LOCK_TIMEOUT_S:.0f})")
+    compare.add_argument("--threads", type=_positive, default=1,
+                         help="torch threads per run (default 1, for runs side by side); locally --workers x "
+                              "--threads must fit the CPU cores. A lone run of a large image trains faster on more")
     compare.add_argument("--out", type=Path, help="study folder (default docs/results/<study>)")
     compare.add_argument("--device", default="cpu",
                          help="torch device of the runs: cpu (default), cuda, cuda:<index> or auto (CUDA if present)")
@@ -223,7 +226,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return 0
             results = run_study(specs, out / "runs", workers=_workers(args, len(specs)),
                                 verbose=0 if args.quiet else 1, keep_buffer=args.keep_buffers, device=args.device,
-                                backend=args.backend, address=args.address, lock_timeout=args.lock_timeout)
+                                backend=args.backend, address=args.address, lock_timeout=args.lock_timeout,
+                                threads=args.threads)
             failed = [r for r in results if r["status"] in ("failed", "locked", "crashed")]
             print(f"{len(results) - len(failed)}/{len(results)} runs done; report: "
                   f"python -m sb3_agdqn.experiments report --study {args.study} --out {out}")

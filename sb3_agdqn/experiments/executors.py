@@ -144,7 +144,7 @@ def ray_session(address: str | None = None) -> Iterator[ModuleType]:
 
 def run_calls(
     function: Callable[..., Any], calls: Sequence[tuple[Any, ...]], workers: int = 1, backend: str = "local",
-    address: str | None = None,
+    address: str | None = None, cpus_per_call: int = 1,
 ) -> Iterator[tuple[int, Any]]:
     """
     Call ``function(*call)`` for every call, at most ``workers`` at a time, on the backend (module docstring).
@@ -154,12 +154,13 @@ def run_calls(
     :param workers: calls at a time (>= 1)
     :param backend: ``local`` or ``ray``
     :param address: the Ray cluster (``ray`` only; ``None``: a local instance)
+    :param cpus_per_call: ``ray`` only: the CPUs each task reserves (its torch threads)
     :return: ``(index of the call, result)`` in the order they finish; with ``ray`` the result of a task
         whose process died is a :class:`Crashed`. An exception ``function`` raises is raised here.
     """
     check_backend(backend, workers, address)
     if backend == "ray":
-        yield from _ray_calls(function, calls, workers, address)
+        yield from _ray_calls(function, calls, workers, address, cpus_per_call)
     elif workers == 1:
         for index, call in enumerate(calls):
             yield index, function(*call)
@@ -189,16 +190,21 @@ def exit_with_parent(parent_pid: int, poll_s: float = PARENT_POLL_S) -> None:
 
 
 def _ray_calls(
-    function: Callable[..., Any], calls: Sequence[tuple[Any, ...]], workers: int, address: str | None
+    function: Callable[..., Any], calls: Sequence[tuple[Any, ...]], workers: int, address: str | None,
+    cpus_per_call: int = 1,
 ) -> Iterator[tuple[int, Any]]:
     if not calls:
         return
     with ray_session(address) as ray:
         from ray.exceptions import RayTaskError
 
-        # One CPU per task and one thread in it (Ray sets OMP_NUM_THREADS from num_cpus); no retries: a run whose
-        # worker died is resumed by the next invocation, from its checkpoint.
-        task = ray.remote(num_cpus=1, max_retries=0)(function)
+        largest = max((node["Resources"].get("CPU", 0) for node in ray.nodes() if node.get("Alive")), default=0)
+        if cpus_per_call > largest:  # Ray would wait for such a node for ever
+            raise BackendError(f"--threads {cpus_per_call}: no node of the Ray cluster has that many CPUs (the "
+                               f"largest has {largest:g}); lower --threads to at most {largest:g}")
+        # As many CPUs per task as it runs threads (Ray sets OMP_NUM_THREADS from num_cpus); no retries: a run
+        # whose worker died is resumed by the next invocation, from its checkpoint.
+        task = ray.remote(num_cpus=cpus_per_call, max_retries=0)(function)
         waiting = list(enumerate(calls))[::-1]
         pending: dict[Any, int] = {}
         while waiting or pending:

@@ -665,9 +665,9 @@ def _load_checkpoint(
 
 def _worker(
     spec: RunSpec, runs_root: str, verbose: int, keep_buffer: bool, device: str = "cpu",
-    lock_timeout: float = LOCK_TIMEOUT_S,
+    lock_timeout: float = LOCK_TIMEOUT_S, threads: int = 1,
 ) -> dict[str, Any]:
-    th.set_num_threads(1)  # two runs share two cores
+    th.set_num_threads(threads)  # run_study checked that the runs at a time fit the cores
     start = time.perf_counter()
     try:
         return run_one(spec, Path(runs_root), verbose=verbose, keep_buffer=keep_buffer, device=device,
@@ -690,11 +690,12 @@ GITIGNORE = (
 def run_study(
     specs: Sequence[RunSpec], runs_root: Path, workers: int = 1, verbose: int = 1, keep_buffer: bool = False,
     device: str = "cpu", backend: str = "local", address: str | None = None, lock_timeout: float = LOCK_TIMEOUT_S,
+    threads: int = 1,
 ) -> list[dict[str, Any]]:
     """
-    Run every spec (finished runs are skipped, the others resume), ``workers`` at a time, each with one torch
-    thread: with the ``local`` backend in separate processes of this machine (``workers=1``: in this process),
-    with ``ray`` as Ray tasks (:mod:`~sb3_agdqn.experiments.executors`).
+    Run every spec (finished runs are skipped, the others resume), ``workers`` at a time, each with ``threads``
+    torch threads: with the ``local`` backend in separate processes of this machine (``workers=1``: in this
+    process), with ``ray`` as Ray tasks of ``threads`` CPUs each (:mod:`~sb3_agdqn.experiments.executors`).
 
     :param specs: the runs
     :param runs_root: runs root folder (with ``ray`` on a cluster: on a file system every node mounts at that path)
@@ -707,6 +708,9 @@ def run_study(
     :param address: ``ray`` only: the cluster (``auto``, ``HOST:PORT``, ``ray://HOST:PORT``); ``None`` starts a
         local Ray instance
     :param lock_timeout: see :func:`run_one`
+    :param threads: torch threads per run (recorded in its ``final.json``); locally ``workers * threads`` must fit
+        the CPU cores. More threads speed up a lone run's gradient steps on large images (docs/results/resolution);
+        its parameters may then differ from a 1-thread run's in the last bits
     :return: one result dict per spec (``status``: finished, skipped, failed, locked, crashed: the Ray worker or
         node running it died; the next invocation resumes it)
     """
@@ -718,6 +722,11 @@ def run_study(
     if backend == "local" and not 1 <= workers <= cores:
         raise BackendError(f"--workers must be in [1, {cores}] (CPU cores of this machine; more with --backend "
                            f"ray on a cluster), got {workers}")
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"--threads must be a whole number >= 1 (torch threads per run), got {threads!r}")
+    if backend == "local" and workers * threads > cores:
+        raise BackendError(f"--workers {workers} x --threads {threads} = {workers * threads} threads is more than "
+                           f"the {cores} CPU cores of this machine: lower --threads to at most {cores // workers}")
     runs_root = Path(runs_root).absolute()  # Ray's workers do not share this process's working directory
     runs_root.mkdir(parents=True, exist_ok=True)
     if not (runs_root / ".gitignore").exists():
@@ -732,8 +741,8 @@ def run_study(
                 print(f"skip {spec.run_id} (finished)", flush=True)
         else:
             todo.append(spec)
-    calls = [(spec, str(runs_root), verbose, keep_buffer, device, lock_timeout) for spec in todo]
-    for index, result in run_calls(_worker, calls, workers, backend, address):
+    calls = [(spec, str(runs_root), verbose, keep_buffer, device, lock_timeout, threads) for spec in todo]
+    for index, result in run_calls(_worker, calls, workers, backend, address, cpus_per_call=threads):
         if isinstance(result, Crashed):
             result = dict(run=todo[index].run_id, status="crashed",
                           error=f"{result.error}; rerun the command to resume it from its last checkpoint")
