@@ -592,6 +592,9 @@ def test_report_writes_plots_table_and_summary(tiny_study, capsys):
     assert low <= ddqn["final"]["discounted_return"]["mean"] <= high
     assert summary["anchors"]["optimal"]["success_rate"] == 1.0
     assert sorted(row["rank"] for row in summary["ranking"]) in ([1.0, 2.0], [1.5, 1.5])
+    # The speed table states the threads the runs trained on, as their final.json records them (conftest: 1).
+    assert ddqn["torch_threads"] == [1, 1]
+    assert "on the torch threads each run's `final.json` records (DRQN 1, 1; Double DQN 1, 1)" in text
     # The late measure: each seed's mean over its last three evaluations, ranked beside the final one.
     from sb3_agdqn.experiments.report import late_mean, load_runs
 
@@ -720,6 +723,9 @@ def test_the_late_measure_judges_an_oscillating_run_by_where_it_settled():
     assert summary["oscillating"]["late"]["success_rate"]["mean"] == pytest.approx((0.9 + 0.2 + 0.95) / 3)
     with pytest.raises(ReportError, match="measure"):
         ranking(summary, measure="best")
+    from sb3_agdqn.experiments.report import _threads_per_run
+
+    assert _threads_per_run(summary) == "oscillating ?, ?, ?; steady ?, ?, ?"  # final.json without torch_threads
 
 
 def test_curve_agreement_says_where_two_curves_part():

@@ -147,6 +147,8 @@ def summarize(groups: dict[str, list[Run]], thresholds: tuple[float, ...] = DEFA
             ),
             late={m: _stat([late_mean(run.rows, m) for run in finished], seed=100 * index + 60 + k)
                   for k, m in enumerate(LATE_METRICS)},
+            # as each run's final.json records them (its last segment, if it resumed); None: not recorded
+            torch_threads=[run.final.get("torch_threads") for run in finished if run.final is not None],
             reach={},
         )
         for threshold in thresholds:
@@ -306,6 +308,12 @@ def _cell(stat: dict[str, Any], digits: int = 2) -> str:
     return f"{_fmt(stat['mean'], digits)} [{_fmt(low, digits)}, {_fmt(high, digits)}]"
 
 
+def _threads_per_run(summary: dict[str, Any]) -> str:
+    """``AG-DQN 1, 1, 1; DRQN 1, 1, 2`` (``?``: a run from before ``final.json`` recorded its threads)."""
+    return "; ".join(f"{entry['label']} " + ", ".join("?" if t is None else str(t) for t in entry["torch_threads"])
+                     for entry in summary.values() if entry.get("torch_threads"))
+
+
 def _thresholds_below_anchors(thresholds: tuple[float, ...], anchors: dict[str, Any]) -> list[str]:
     """A warning for each threshold a scripted anchor policy (always-forward, random) already reaches."""
     lines = []
@@ -384,8 +392,9 @@ def markdown(summary: dict[str, Any], anchors: dict[str, Any], gamma: float, met
                 row += f" not reached{count} | - |"
         lines.append(row)
     lines += ["", "Steps and times to a success rate are means over the runs that reached it (first evaluation at "
-              "or above it); wall-clock is training time only (evaluation and checkpoints excluded), one torch "
-              "thread per run, two runs in parallel on the machine's cores.", ""]
+              "or above it); wall-clock is training time only (evaluation and checkpoints excluded), on the torch "
+              f"threads each run's `final.json` records ({_threads_per_run(summary) or 'none recorded'}) and beside whatever else the "
+              "machine ran.", ""]
     lines += _thresholds_below_anchors(thresholds, anchors)
     lines += ["## Configs", ""]
     for entry in summary.values():
