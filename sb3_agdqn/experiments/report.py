@@ -391,10 +391,10 @@ def markdown(summary: dict[str, Any], anchors: dict[str, Any], gamma: float, met
             else:
                 row += f" not reached{count} | - |"
         lines.append(row)
+    threads = _threads_per_run(summary) or "none recorded"
     lines += ["", "Steps and times to a success rate are means over the runs that reached it (first evaluation at "
               "or above it); wall-clock is training time only (evaluation and checkpoints excluded), on the torch "
-              f"threads each run's `final.json` records ({_threads_per_run(summary) or 'none recorded'}) and beside whatever else the "
-              "machine ran.", ""]
+              f"threads each run's `final.json` records ({threads}) and beside whatever else the machine ran.", ""]
     lines += _thresholds_below_anchors(thresholds, anchors)
     lines += ["## Configs", ""]
     for entry in summary.values():
