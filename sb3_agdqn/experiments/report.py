@@ -311,7 +311,7 @@ def _cell(stat: dict[str, Any], digits: int = 2) -> str:
 def _threads_per_run(summary: dict[str, Any]) -> str:
     """``AG-DQN 1, 1, 1; DRQN 1, 1, 2`` (``?``: a run from before ``final.json`` recorded its threads)."""
     return "; ".join(f"{entry['label']} " + ", ".join("?" if t is None else str(t) for t in entry["torch_threads"])
-                     for entry in summary.values() if entry.get("torch_threads"))
+                     for entry in summary.values() if entry["torch_threads"])  # no finished run: left out
 
 
 def _thresholds_below_anchors(thresholds: tuple[float, ...], anchors: dict[str, Any]) -> list[str]:
